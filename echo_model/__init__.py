@@ -1,0 +1,1 @@
+"""ECHO: social motion forecasting and the shared human-robot latent space (no zenoh here)."""

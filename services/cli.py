@@ -1,0 +1,77 @@
+"""The ``echo-hri`` command line: a frame that mounts each area's commands.
+
+Each area owns one module under ``services/commands/`` with a ``register(app)`` function;
+heavy imports (torch, zenoh) happen inside the commands so ``--help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+
+import typer
+
+from protocol.keys import KEY_TABLE
+
+app = typer.Typer(
+    name="echo-hri",
+    help="ECHO-HRI: forecast two interacting people and drive a robot in the role of one of them.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Areas, in the order their commands appear in --help.
+COMMAND_MODULES = (
+    "services.commands.model",      # train, eval
+    "services.commands.retarget",   # retarget train|eval|demo
+    "services.commands.live",       # run, launch, demo, intent
+    "services.commands.recording",  # replay, recover, monitor
+    "services.commands.viz",        # render, export-foxglove
+)
+
+
+@app.callback()
+def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging.")) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s [%(name)s] %(message)s",
+    )
+
+
+@app.command()
+def version() -> None:
+    """Print the package version."""
+    from importlib.metadata import PackageNotFoundError, version as pkg_version
+
+    try:
+        typer.echo(pkg_version("echo-hri"))
+    except PackageNotFoundError:
+        typer.echo("0.0.0+unknown")
+
+
+@app.command()
+def keys() -> None:
+    """Print the key-expression table of the wire contract."""
+    width = max(len(k) for k, *_ in KEY_TABLE)
+    typer.echo(f"{'key':<{width}}  message / publisher / rate")
+    for key, message, publisher, rate in KEY_TABLE:
+        typer.echo(f"{key:<{width}}  {message} / {publisher} / {rate}")
+
+
+def _mount() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # area not built yet
+                continue
+            raise
+        module.register(app)
+
+
+_mount()
+
+
+def main() -> None:
+    app()
