@@ -71,16 +71,16 @@ def test_evaluate_recording_hand_checkable_numbers(tmp_path):
     items.sort(key=lambda it: it[2])
     path = write_recording(tmp_path / "eval.mcap", items)
     out = evaluate_recording(path)
-    assert out["fps"] == 30 and out["observe_s"] == 0.5 and out["horizons_s"] == [0.5, 1.0, 1.5]
+    assert out["fps"] == 30 and out["observe_s"] == 0.5 and out["horizons_s"] == [0.2, 0.5, 1.0, 1.5]
     assert out["windows"] == 61  # anchors 14..74 have 0.5 s of history and 1.5 s of recorded future
-    assert out["recording"]["skipped"] == {"history_too_short": 4, "future_not_recorded": 45}
+    assert out["skipped"] == 49 and out["recording"]["skipped"] == {"history_too_short": 4, "future_not_recorded": 45}
     echo = out["methods"]["echo"]
-    assert echo["JPE"] == pytest.approx([100.0] * 3, abs=1e-3)
-    assert echo["FDE"] == pytest.approx([100.0] * 3, abs=1e-3)
-    assert echo["AJPE"] == pytest.approx([0.0] * 3, abs=1e-3)
+    assert echo["JPE"] == pytest.approx([100.0] * 4, abs=1e-3)
+    assert echo["FDE"] == pytest.approx([100.0] * 4, abs=1e-3)
+    assert echo["AJPE"] == pytest.approx([0.0] * 4, abs=1e-3)
     # Zero velocity: p0 is off by 10 mm per future frame, p1 by nothing -> mean 5 mm * k.
-    assert out["methods"]["zero_velocity"]["JPE"] == pytest.approx([75.0, 150.0, 225.0], abs=1e-3)
-    assert out["methods"]["constant_velocity"]["JPE"] == pytest.approx([0.0] * 3, abs=1e-3)
+    assert out["methods"]["zero_velocity"]["JPE"] == pytest.approx([30.0, 75.0, 150.0, 225.0], abs=1e-3)
+    assert out["methods"]["constant_velocity"]["JPE"] == pytest.approx([0.0] * 4, abs=1e-3)
     assert evaluate_recording(path, horizons_s=[1 / 30])["methods"]["zero_velocity"]["JPE"] == pytest.approx([5.0], abs=1e-3)
 
 

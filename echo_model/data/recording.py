@@ -30,7 +30,6 @@ from echo_model.recording_io import RecordingError, ScanReport, RecordingContent
 log = logging.getLogger("echo_model.data.recording")
 
 DEFAULT_FPS = 30.0
-DEFAULT_HORIZONS_S = (0.5, 1.0, 1.5)
 SKELETON_KIND = "skeleton"
 FORECAST_KIND = "forecast"
 INTENT_KIND = "intent"
@@ -277,7 +276,7 @@ def _sample(clip: SceneClip, person_rows: list[int], frac_index: np.ndarray) -> 
 
 
 def _nan_to_none(values: np.ndarray) -> list[float | None]:
-    return [None if not math.isfinite(float(x)) else round(float(x), 4) for x in values]
+    return [None if not math.isfinite(float(x)) else round(float(x), 2) for x in values]
 
 
 def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, observe_s: float = 0.5) -> dict:
@@ -288,9 +287,11 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
     frame k is the scene at that time + k / forecast fps. Zero- and constant-velocity baselines
     see the ``observe_s`` seconds of recorded skeletons up to the anchor. Forecasts whose
     horizon runs past the end of the recording (or whose history is shorter than observe_s) are
-    skipped and counted in ``recording.skipped``. Errors are in mm, per ``echo_model.metrics``.
+    skipped: ``skipped`` counts them, ``recording.skipped`` says why. Errors are in mm, per
+    ``echo_model.metrics``; the JSON is ``echo-hri eval``'s plus a ``recording`` section.
     """
     from echo_model.baselines import constant_velocity, zero_velocity
+    from echo_model.evaluate import DEFAULT_HORIZONS_S
     from echo_model.metrics import errors_mm, horizon_indices
 
     if not observe_s > 0:
@@ -366,6 +367,7 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
         "observe_s": observe_s,
         "horizons_s": [float(h) for h in horizons_s],
         "windows": windows,
+        "skipped": int(sum(skipped.values())),
         "methods": methods,
         "recording": {
             "path": str(path),
