@@ -32,6 +32,18 @@ def _chunk(name: str, value: str) -> str:
     return value
 
 
+def check_chunk(name: str, value: str) -> str:
+    """Return `value` if it can be one chunk of a concrete key, else ProtocolError(name, ...).
+
+    Messages use it for names that end up in keys (scene, person, robot, service).
+    """
+    return _chunk(name, value)
+
+
+def _chunk_or_any(name: str, value: str) -> str:
+    return value if value == "*" else _chunk(name, value)
+
+
 def namespace_root(ns: str) -> str:
     return f"{ROOT}/{_chunk('namespace', ns)}"
 
@@ -75,11 +87,11 @@ def health(ns: str, service: str) -> str:
 
 # Wildcard forms used by subscribers.
 def all_skeletons(ns: str, scene: str = "*") -> str:
-    return f"{namespace_root(ns)}/scene/{scene}/human/*/skeleton"
+    return f"{namespace_root(ns)}/scene/{_chunk_or_any('scene', scene)}/human/*/skeleton"
 
 
 def all_external_skeletons(ns: str, scene: str = "*") -> str:
-    return f"{namespace_root(ns)}/scene/{scene}/human/*/external"
+    return f"{namespace_root(ns)}/scene/{_chunk_or_any('scene', scene)}/human/*/external"
 
 
 def all_forecasts(ns: str) -> str:
@@ -116,14 +128,20 @@ def parse(key: str) -> ParsedKey:
     if len(parts) < 4 or parts[0] != ROOT:
         raise ProtocolError("key", f"{key!r} is not under {ROOT}/<ns>/")
     ns, rest = parts[1], parts[2:]
+
+    def chunks(**named: str) -> dict[str, str]:
+        # Variable chunks must be concrete: a wildcard or empty chunk names no single stream.
+        _chunk("namespace", ns)
+        return {k: _chunk(k, v) for k, v in named.items()}
+
     if rest[0] == "scene" and len(rest) == 5 and rest[2] == "human" and rest[4] in ("skeleton", "external"):
-        return ParsedKey(ns, rest[4], scene=rest[1], person=rest[3])
+        return ParsedKey(ns, rest[4], **chunks(scene=rest[1], person=rest[3]))
     if rest[0] == "scene" and len(rest) == 3 and rest[2] in ("forecast", "intent"):
-        return ParsedKey(ns, rest[2], scene=rest[1])
+        return ParsedKey(ns, rest[2], **chunks(scene=rest[1]))
     if rest[0] == "robot" and len(rest) == 3 and rest[2] in ("target", "command"):
-        return ParsedKey(ns, rest[2], robot=rest[1])
+        return ParsedKey(ns, rest[2], **chunks(robot=rest[1]))
     if rest[0] in ("stats", "health") and len(rest) == 2:
-        return ParsedKey(ns, rest[0], service=rest[1])
+        return ParsedKey(ns, rest[0], **chunks(service=rest[1]))
     raise ProtocolError("key", f"{key!r} matches no key of the contract")
 
 

@@ -21,6 +21,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from protocol.errors import ProtocolError
+from protocol.keys import check_chunk
 from protocol.layouts import INTERGEN22, get_layout
 
 #: Wire version of every message in this module; a decoder refuses anything else.
@@ -37,19 +38,16 @@ MAX_FPS = 10_000.0
 _INT64_MAX = (1 << 63) - 1
 _UINT32_MAX = (1 << 32) - 1
 _UINT64_MAX = (1 << 64) - 1
-_KEY_FORBIDDEN = frozenset("/*$?#@ ")
 
 
 # --------------------------------------------------------------------------- field checks
 def _name(field_name: str, value: Any) -> str:
     """A name that is also a key chunk (non-empty, no key-expression syntax)."""
-    if not isinstance(value, str) or not value:
-        raise ProtocolError(field_name, f"must be a non-empty string, got {value!r}")
+    check_chunk(field_name, value)
     if len(value) > MAX_NAME_CHARS:
         raise ProtocolError(field_name, f"longer than {MAX_NAME_CHARS} characters")
-    bad = sorted(set(value) & _KEY_FORBIDDEN)
-    if bad or not value.isprintable():
-        raise ProtocolError(field_name, f"{value!r} contains characters not allowed in a key chunk")
+    if not value.isprintable():
+        raise ProtocolError(field_name, f"{value!r} contains non-printable characters")
     return value
 
 
