@@ -1,0 +1,327 @@
+"""Training loop shared by ECHO and the learned baselines.
+
+AdamW, linear warm-up for ``warmup_epochs`` then exponential decay per epoch (the paper's
+schedule), masked losses so partial SBU windows train on their real frames only, and
+augmentation (rotation about Y, left/right mirror, person swap, text dropout). Every epoch
+writes the checkpoint plus a ``.resume`` sidecar (optimizer, schedule, RNG) so ``--resume``
+continues an interrupted run bit-for-bit in data order; the sidecar is removed when the
+run completes unless ``keep_state``.
+
+Note: with ``person_frame=True`` ECHO is invariant to rotations about Y by construction, so
+the rotation augmentation only matters for the ``person_frame=False`` variant and the MLP's
+world-space bookkeeping; it is kept on because it costs nothing and guards those.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from echo_model import checkpoint as ckpt_io
+from echo_model.losses import LossWeights, echo_loss, pose_mse
+from protocol.layouts import INTERGEN22_JOINTS
+
+log = logging.getLogger("echo_model.train")
+
+FPS = 30.0
+
+
+def _mirror_index() -> list[int]:
+    idx = []
+    for name in INTERGEN22_JOINTS:
+        if name.startswith("l_"):
+            name = "r_" + name[2:]
+        elif name.startswith("r_"):
+            name = "l_" + name[2:]
+        idx.append(INTERGEN22_JOINTS.index(name))
+    return idx
+
+
+MIRROR = _mirror_index()
+
+
+@dataclass
+class TrainConfig:
+    data: list[str]
+    out: str
+    model: str = "echo"
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-2
+    warmup_epochs: int = 5
+    decay: float = 0.93              # per epoch after warm-up
+    grad_clip: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    stride: int = 2                  # window stride (frames at 30 fps)
+    min_future: int = 5              # partial windows need this many real future frames
+    augment: bool = True
+    text_dropout: float = 0.2        # train the "no intent" token too (live scenes often have none)
+    loss: LossWeights = field(default_factory=LossWeights)
+    model_config: dict = field(default_factory=dict)  # overrides of EchoConfig / MLPConfig
+    val_data: list[str] = field(default_factory=list)
+    init: str | None = None          # fine-tune from this checkpoint's weights
+    resume: bool = False
+    half: bool = False               # store fp16 weights (shipped files)
+    keep_state: bool = False
+    threads: int | None = None
+    max_minutes: float | None = None  # stop after the epoch that crosses this wall time
+    progress: bool = True
+    command: str = ""
+
+
+@dataclass
+class Batches:
+    """Training windows as tensors plus text-embedding indices (text embedded once)."""
+
+    obs: Tensor
+    obs_valid: Tensor
+    fut: Tensor
+    fut_valid: Tensor
+    text_idx: Tensor          # (N,) index into text_table, -1 = no intent
+    text_table: Tensor        # (U, 384)
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+
+def load_windows(specs: list[str], observe: int, horizon: int, stride: int, min_future: int):
+    """Windows of every spec at 30 fps (partial futures allowed, masked)."""
+    from echo_model.data.spec import load
+    from echo_model.data.windows import make_windows
+
+    parts = []
+    for spec in specs:
+        seqs = load(spec)
+        if not seqs:
+            raise ValueError(f"data spec {spec!r}: no sequences")
+        w = make_windows(seqs, observe, horizon, stride=stride, fps=FPS, allow_partial=True, min_future=min_future)
+        if len(w) == 0:
+            raise ValueError(f"data spec {spec!r}: no window of {observe}+{min_future} frames at {FPS:g} fps")
+        log.info("%s: %d windows (%d sequences too short)", spec, len(w), w.skipped)
+        parts.append(w)
+    persons = {w.obs.shape[1] for w in parts}
+    if len(persons) > 1:
+        raise ValueError(f"data specs {specs} mix person counts {sorted(persons)}")
+    return parts
+
+
+def to_batches(parts, text_encoder) -> Batches:
+    obs = np.concatenate([w.obs for w in parts])
+    texts = [t for w in parts for t in w.texts]
+    keys = sorted({t.strip() for t in texts if t and t.strip()})
+    table = torch.stack([text_encoder.embed(k) for k in keys]) if keys else torch.zeros(0, 384)
+    pos = {k: i for i, k in enumerate(keys)}
+    idx = torch.tensor([pos.get(t.strip(), -1) if t else -1 for t in texts], dtype=torch.long)
+    return Batches(
+        obs=torch.from_numpy(obs),
+        obs_valid=torch.from_numpy(np.concatenate([w.obs_valid for w in parts])),
+        fut=torch.from_numpy(np.concatenate([w.fut for w in parts])),
+        fut_valid=torch.from_numpy(np.concatenate([w.fut_valid for w in parts])),
+        text_idx=idx,
+        text_table=table,
+    )
+
+
+def augment(obs: Tensor, obs_valid: Tensor, fut: Tensor, fut_valid: Tensor, gen: torch.Generator):
+    """Random rotation about Y, mirror (x -> -x with left/right swapped), person swap."""
+    b = obs.shape[0]
+    angle = torch.rand(b, generator=gen) * 2 * math.pi
+    c, s = torch.cos(angle), torch.sin(angle)
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    rot = torch.stack([torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)], -2)
+    obs = torch.einsum("bij,b...j->b...i", rot, obs)
+    fut = torch.einsum("bij,b...j->b...i", rot, fut)
+    mirror = torch.rand(b, generator=gen) < 0.5
+    if mirror.any():
+        flip = torch.tensor([-1.0, 1.0, 1.0])
+        m = mirror.view(b, 1, 1, 1, 1)
+        obs = torch.where(m, obs[..., MIRROR, :] * flip, obs)
+        fut = torch.where(m, fut[..., MIRROR, :] * flip, fut)
+        mv = mirror.view(b, 1, 1, 1)
+        obs_valid = torch.where(mv, obs_valid[..., MIRROR], obs_valid)
+        fut_valid = torch.where(mv, fut_valid[..., MIRROR], fut_valid)
+    if obs.shape[1] == 2:
+        swap = (torch.rand(b, generator=gen) < 0.5).view(b, 1, 1, 1, 1)
+        obs, fut = torch.where(swap, obs.flip(1), obs), torch.where(swap, fut.flip(1), fut)
+        obs_valid = torch.where(swap[..., 0], obs_valid.flip(1), obs_valid)
+        fut_valid = torch.where(swap[..., 0], fut_valid.flip(1), fut_valid)
+    return obs, obs_valid, fut, fut_valid
+
+
+def lr_lambda(warmup: int, decay: float):
+    def f(epoch: int) -> float:
+        if epoch < warmup:
+            return (epoch + 1) / warmup
+        return decay ** (epoch - warmup)
+
+    return f
+
+
+def _texts_for(batch_idx: Tensor, data: Batches, drop: float, gen: torch.Generator | None):
+    idx = data.text_idx[batch_idx]
+    if drop > 0 and gen is not None:
+        idx = torch.where(torch.rand(idx.shape, generator=gen) < drop, torch.full_like(idx, -1), idx)
+    has = idx >= 0
+    if data.text_table.shape[0] == 0:
+        return torch.zeros(len(idx), 384), has
+    return data.text_table[idx.clamp_min(0)] * has[:, None], has
+
+
+@torch.no_grad()
+def masked_jpe_mm(model, data: Batches, device: str, batch_size: int = 256) -> float:
+    """Mean per-joint error (mm) over all valid future joints: the validation number."""
+    model.eval()
+    total, count = 0.0, 0
+    for start in range(0, len(data), batch_size):
+        sl = torch.arange(start, min(start + batch_size, len(data)))
+        emb, has = _texts_for(sl, data, 0.0, None)
+        out = model(data.obs[sl].to(device), emb.to(device), has.to(device))["pred"].cpu()
+        err = (out - data.fut[sl]).norm(dim=-1)
+        v = data.fut_valid[sl]
+        total += float(err[v].sum())
+        count += int(v.sum())
+    model.train()
+    return 1000.0 * total / max(count, 1)
+
+
+def _loss_weights(cfg: TrainConfig, model_cfg) -> LossWeights:
+    w = cfg.loss
+    if not getattr(model_cfg, "use_l_ind", True):
+        w = replace(w, ind=0.0)
+    return w
+
+
+def train(cfg: TrainConfig, text_encoder=None) -> dict:
+    """Train; returns a summary (epochs, losses, time, val error). Writes ``cfg.out``."""
+    from echo_model.text import TextEncoder
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("--device cuda: CUDA is not available on this machine")
+    out = Path(cfg.out)
+    state_path = out.with_name(out.name + ".resume")
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+
+    model_cfg = ckpt_io.make_config(cfg.model, cfg.model_config)
+    model = ckpt_io.build_model(cfg.model, model_cfg)
+    if cfg.init:
+        src = ckpt_io.load(cfg.init)
+        if src.kind != cfg.model:
+            raise ValueError(f"--init {cfg.init}: is a {src.kind!r} checkpoint, training {cfg.model!r}")
+        missing, unexpected = model.load_state_dict(src.state_dict, strict=False)
+        if unexpected or missing:
+            log.warning("--init %s: %d missing, %d unexpected keys", cfg.init, len(missing), len(unexpected))
+        log.info("initialised from %s", cfg.init)
+    model.to(cfg.device).train()
+
+    text_encoder = text_encoder or TextEncoder()
+    parts = load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
+    data = to_batches(parts, text_encoder)
+    val = None
+    if cfg.val_data:
+        val = to_batches(load_windows(cfg.val_data, model_cfg.observe, model_cfg.horizon, 1, 1), text_encoder)
+    weights = _loss_weights(cfg, model_cfg)
+
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg.warmup_epochs, cfg.decay))
+    start_epoch, history, elapsed_before = 0, [], 0.0
+    if cfg.resume:
+        if not out.is_file() or not state_path.is_file():
+            raise ValueError(f"--resume: {out} or its state {state_path} does not exist")
+        prev = ckpt_io.load(out)
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(state["model"])  # full precision even when the checkpoint is fp16
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        start_epoch, history = int(state["epoch"]), list(prev.metrics.get("history", []))
+        elapsed_before = float(prev.meta.get("train_time_s", 0.0))
+        log.info("resuming %s at epoch %d", out, start_epoch)
+
+    from tqdm import tqdm
+
+    n = len(data)
+    t0 = time.perf_counter()
+    epoch = start_epoch
+    for epoch in range(start_epoch, cfg.epochs):
+        perm = torch.randperm(n, generator=gen)
+        bar = tqdm(range(0, n, cfg.batch_size), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not cfg.progress,
+                   leave=False, file=sys.stderr)
+        sums: dict[str, float] = {}
+        steps = 0
+        for start in bar:
+            idx = perm[start:start + cfg.batch_size]
+            obs, obs_v, fut, fut_v = data.obs[idx], data.obs_valid[idx], data.fut[idx], data.fut_valid[idx]
+            if cfg.augment:
+                obs, obs_v, fut, fut_v = augment(obs, obs_v, fut, fut_v, gen)
+            emb, has = _texts_for(idx, data, cfg.text_dropout, gen)
+            dev = cfg.device
+            out_t = model(obs.to(dev), emb.to(dev), has.to(dev))
+            loss, terms = echo_loss(out_t, fut.to(dev), fut_v.to(dev), obs.to(dev), obs_v.to(dev), weights)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            steps += 1
+            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
+        sched.step()
+        row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], **{k: v / max(steps, 1) for k, v in sums.items()}}
+        if val is not None:
+            row["val_jpe_mm"] = masked_jpe_mm(model, val, cfg.device)
+        history.append(row)
+        elapsed = elapsed_before + time.perf_counter() - t0
+        log.info("epoch %d/%d loss %.5f%s (%.0f s)", epoch + 1, cfg.epochs, row["loss"],
+                 f" val JPE {row['val_jpe_mm']:.1f} mm" if "val_jpe_mm" in row else "", elapsed)
+        _save(cfg, model, model_cfg, history, elapsed)
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                    "torch_rng": torch.get_rng_state(), "epoch": epoch + 1}, state_path)
+        if cfg.max_minutes is not None and elapsed > 60 * cfg.max_minutes:
+            log.warning("stopping after epoch %d: %.1f min > max_minutes=%g", epoch + 1, elapsed / 60, cfg.max_minutes)
+            break
+    elapsed = elapsed_before + time.perf_counter() - t0
+    if not history:
+        raise ValueError(f"nothing to train: start epoch {start_epoch} >= epochs {cfg.epochs}")
+    completed = history[-1]["epoch"] >= cfg.epochs
+    if completed and not cfg.keep_state and state_path.exists():
+        state_path.unlink()
+    return {"epochs": history[-1]["epoch"], "history": history, "train_time_s": elapsed, "windows": n,
+            "completed": completed, "out": str(out)}
+
+
+def _save(cfg: TrainConfig, model, model_cfg, history: list[dict], elapsed: float) -> None:
+    meta = {
+        "train_time_s": round(elapsed, 1),
+        "command": cfg.command or " ".join(shlex.quote(a) for a in sys.argv),
+        "train_config": {k: v for k, v in asdict(cfg).items() if k not in ("command",)},
+        "torch": str(torch.__version__),
+        "threads": torch.get_num_threads(),
+    }
+    metrics = {"history": history, "final_loss": history[-1]["loss"]}
+    if "val_jpe_mm" in history[-1]:
+        metrics["val_jpe_mm"] = history[-1]["val_jpe_mm"]
+    ckpt = ckpt_io.Checkpoint(
+        kind=cfg.model, config=model_cfg, state_dict=model.state_dict(), fps=FPS, data=list(cfg.data),
+        code_version=ckpt_io.code_version(), metrics=metrics, meta=meta,
+    )
+    ckpt_io.save(cfg.out, ckpt, half=cfg.half)
+
+
+__all__ = ["TrainConfig", "train", "augment", "lr_lambda", "masked_jpe_mm", "pose_mse"]
