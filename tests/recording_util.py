@@ -48,3 +48,71 @@ def forecast(ns: str, scene: str, persons: list[str], joints: np.ndarray, input_
     msg = Forecast(scene=scene, persons=persons, fps=FPS, joints=joints, model_id="test-model",
                    input_capture_time_ns=input_capture_ns, seq=seq, published_time_ns=input_capture_ns + 5_000_000)
     return keys.forecast(ns, scene), msg, input_capture_ns + 6_000_000
+
+
+# ----------------------------------------------------------------------------- zenoh helpers
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import yaml  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_profile(path: Path, ns: str, listen_port: int, connect: list[str] | None = None, **services: dict) -> Path:
+    """A loopback-only profile: peer mode, multicast scouting off, explicit endpoints."""
+    raw = {
+        "namespace": ns,
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{listen_port}"], "connect": connect or [],
+                  "multicast": False},
+        "scenes": [{"id": "s0", "persons": ["p0", "p1"]}],
+        "services": services or {"recorder": {}},
+    }
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def peer_session(connect_port: int | None = None, listen_port: int | None = None):
+    """A test-side zenoh peer on loopback (no scouting)."""
+    import json
+
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{listen_port}"] if listen_port else []))
+    cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{connect_port}"] if connect_port else []))
+    return zenoh.open(cfg)
+
+
+def start_module(module: str, *args: str, log_path: Path | None = None) -> subprocess.Popen:
+    """Run ``python -m module args`` from the repo root, stdout+stderr to ``log_path``."""
+    out = open(log_path, "wb") if log_path else subprocess.DEVNULL
+    return subprocess.Popen([sys.executable, "-m", module, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                            env={**__import__("os").environ, "RUST_LOG": "warn"})
+
+
+def wait_matching(publisher, timeout_s: float = 15.0) -> None:
+    """Block until a subscriber matches ``publisher`` (the other process is ready)."""
+    deadline = time.monotonic() + timeout_s
+    while not publisher.matching_status.matching:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no subscriber matched {publisher.key_expr} within {timeout_s} s")
+        time.sleep(0.02)
+
+
+def wait_file(path: Path, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{path} did not appear within {timeout_s} s")
+        time.sleep(0.02)

@@ -1,0 +1,342 @@
+"""The recorder service: every stream of a namespace into one MCAP file.
+
+Why it is built this way:
+
+* zenoh's callback thread only stamps the receive time and enqueues the raw payload (a bounded
+  queue; a full queue drops and counts, never blocks the network);
+* one writer thread decodes each payload with ``protocol.codec`` (undecodable → dropped and
+  counted, so a file only holds messages its schemas describe), writes it on the channel of its
+  key, and closes a chunk whenever the oldest unflushed message is half of ``chunk_ms`` old, so a
+  SIGKILL loses at most ``chunk_ms`` of data (``echo-hri recover`` rebuilds the index);
+* ``log_time`` is the receive time, ``publish_time`` the message's own stamp (capture time for
+  skeletons, publish time for forecasts, ...), ``sequence`` its seq number;
+* liveliness tokens (``health/<service>``) are recorded as JSON events, so a file shows when
+  each service came and went;
+* per-topic counts (received / written / dropped and why) go to the file's metadata at close
+  and, aggregated by kind, to this service's stats every second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from echo_model.recording_io import JSON_ENCODING, JsonSchema, RecordingError, RecordingWriter, json_payload
+
+log = logging.getLogger("echo.recorder")
+
+DEFAULT_QUEUE_SIZE = 20_000
+MAX_STATS_TOPICS = 80
+TOPICS_METADATA = "echo-hri.topics"
+RECORDING_METADATA = "echo-hri.recording"
+HEALTH_SCHEMA = JsonSchema(
+    name="echo_hri.v1.HealthEvent",
+    data=json.dumps({
+        "type": "object",
+        "title": "liveliness of one service (health/<service> token appeared or vanished)",
+        "properties": {"service": {"type": "string"}, "alive": {"type": "boolean"},
+                       "time_ns": {"type": "integer"}},
+    }).encode(),
+)
+_STOP = object()
+
+
+@dataclass
+class TopicCounts:
+    """Accounting of one topic; ``received == written + dropped_*`` once the queue is drained."""
+
+    received: int = 0
+    written: int = 0
+    dropped_undecodable: int = 0
+    dropped_queue_full: int = 0
+    dropped_unknown_key: int = 0
+    bytes: int = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_undecodable + self.dropped_queue_full + self.dropped_unknown_key
+
+
+def output_path(template: str, namespace: str, service: str = "recorder", now: float | None = None) -> Path:
+    """Expand ``recorder.out``: ``{namespace}``, ``{time}`` (UTC, sortable), ``{service}``, ``{pid}``."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(time.time() if now is None else now))
+    try:
+        return Path(template.format(namespace=namespace, time=stamp, service=service, pid=os.getpid()))
+    except (KeyError, IndexError, ValueError) as exc:
+        raise RecordingError(f"recorder.out {template!r}: unknown placeholder {exc}; "
+                             "use {namespace}, {time}, {service}, {pid}") from None
+
+
+def _stamp(msg: Any) -> int:
+    """The message's own time: what MCAP calls publish_time."""
+    for name in ("capture_time_ns", "published_time_ns", "issued_time_ns", "stamp_ns", "start_time_ns",
+                 "input_capture_time_ns"):
+        value = getattr(msg, name, 0)
+        if value:
+            return int(value)
+    return 0
+
+
+class Recorder:
+    """Queue + writer thread around a :class:`RecordingWriter`; zenoh-agnostic (feed it samples).
+
+    ``offer(key, payload, receive_ns)`` is what a zenoh callback calls; ``stats`` (a
+    ``services.runtime.StatsCollector`` or None) receives ``received.<kind>`` etc.
+    """
+
+    def __init__(self, path: str | Path, namespace: str, chunk_ms: float = 100.0, compression: str = "lz4",
+                 queue_size: int = DEFAULT_QUEUE_SIZE, stats: Any = None, info: dict[str, str] | None = None) -> None:
+        if compression == "zstd":
+            try:
+                import zstandard  # noqa: F401
+            except ImportError:
+                log.warning("recorder.compression 'zstd' needs the zstandard package, not installed: using lz4")
+                compression = "lz4"
+        self.path = Path(path)
+        self.namespace = namespace
+        self.writer = RecordingWriter(self.path, chunk_ms=chunk_ms, compression=compression)
+        self.chunk_ms = chunk_ms
+        self.compression = compression
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._stats = stats
+        self._lock = threading.Lock()
+        self.counts: dict[str, TopicCounts] = {}
+        self._stats_topics: set[str] = set()
+        self._stats_overflow: set[str] = set()
+        self._thread = threading.Thread(target=self._loop, name="recorder-writer", daemon=True)
+        self._closed = False
+        self.started_ns = time.time_ns()
+        self.info = {
+            "namespace": namespace, "started_ns": str(self.started_ns), "chunk_ms": str(chunk_ms),
+            "compression": compression, "host": socket.gethostname(), "pid": str(os.getpid()),
+            **(info or {}),
+        }
+        # Written first, so even a recording recovered after a crash says what it is.
+        self.writer.add_metadata(RECORDING_METADATA, self.info)
+        self.writer.flush()
+        self.error: BaseException | None = None
+
+    # -- producer side (any thread) ---------------------------------------------------------
+
+    def _count(self, topic: str, field_name: str, kind: str, n: int = 1) -> None:
+        with self._lock:
+            c = self.counts.get(topic)
+            if c is None:
+                c = self.counts[topic] = TopicCounts()
+            setattr(c, field_name, getattr(c, field_name) + n)
+            if self._stats is not None:
+                self._stats.count(f"{field_name}.{kind}", n)
+                if field_name == "received" or field_name.startswith("dropped"):
+                    self._topic_stat(topic, "received" if field_name == "received" else "dropped", n)
+
+    def _topic_stat(self, topic: str, what: str, n: int) -> None:
+        """Per-topic counters in the stats message, for the first MAX_STATS_TOPICS topics (lock held).
+
+        ServiceStats caps a map at 256 entries; past the cap a topic is only in the per-kind
+        counters and in the file's metadata (``topics_not_in_stats`` says how many).
+        """
+        if topic not in self._stats_topics:
+            if len(self._stats_topics) >= MAX_STATS_TOPICS:
+                if topic not in self._stats_overflow:
+                    self._stats_overflow.add(topic)
+                    self._stats.count("topics_not_in_stats")
+                return
+            self._stats_topics.add(topic)
+        prefix = f"echo/{self.namespace}/"
+        rel = topic[len(prefix):] if topic.startswith(prefix) else topic
+        self._stats.count(f"topic:{rel}:{what}"[:128], n)
+
+    def offer(self, key: str, payload: bytes, receive_ns: int | None = None) -> bool:
+        """Enqueue one sample; False (and counted) when the queue is full. Never blocks."""
+        receive_ns = time.time_ns() if receive_ns is None else receive_ns
+        self._count(key, "received", _kind_or_unknown(key))
+        try:
+            self._queue.put_nowait((key, payload, receive_ns, None))
+        except queue.Full:
+            self._count(key, "dropped_queue_full", _kind_or_unknown(key))
+            return False
+        return True
+
+    def offer_health(self, service_key: str, alive: bool, receive_ns: int | None = None) -> None:
+        receive_ns = time.time_ns() if receive_ns is None else receive_ns
+        self._count(service_key, "received", "health")
+        try:
+            self._queue.put_nowait((service_key, None, receive_ns, alive))
+        except queue.Full:
+            self._count(service_key, "dropped_queue_full", "health")
+
+    # -- zenoh adapters ----------------------------------------------------------------------
+
+    def on_sample(self, sample: Any) -> None:
+        """zenoh subscriber callback: stamp, copy bytes, enqueue."""
+        self.offer(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+
+    def on_liveliness(self, sample: Any) -> None:
+        import zenoh
+
+        self.offer_health(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time_ns())
+
+    # -- writer thread -----------------------------------------------------------------------
+
+    def start(self) -> "Recorder":
+        self._thread.start()
+        return self
+
+    def _loop(self) -> None:
+        from protocol.codec import MESSAGE_ENCODING, MESSAGE_FOR_KIND, decode, schema
+        from protocol.errors import ProtocolError
+        from protocol.keys import parse
+
+        channels: dict[str, int] = {}
+        try:
+            while True:
+                wait = self.writer.seconds_until_flush()
+                try:
+                    item = self._queue.get(timeout=0.5 if wait is None else max(wait, 0.0005))
+                except queue.Empty:
+                    self.writer.maybe_flush()
+                    continue
+                if item is _STOP:
+                    break
+                key, payload, receive_ns, alive = item
+                if payload is None:  # health event
+                    cid = channels.get(key)
+                    if cid is None:
+                        cid = channels[key] = self.writer.channel(key, HEALTH_SCHEMA, JSON_ENCODING)
+                    service = key.rsplit("/", 1)[-1]
+                    data = json_payload({"service": service, "alive": bool(alive), "time_ns": receive_ns})
+                    self.writer.write(cid, data, receive_ns, receive_ns)
+                    self._count(key, "written", "health")
+                    self._count(key, "bytes", "health", len(data))
+                    self.writer.maybe_flush()
+                    continue
+                try:
+                    kind = parse(key).kind
+                    cls = MESSAGE_FOR_KIND[kind]
+                except (ProtocolError, KeyError):
+                    self._count(key, "dropped_unknown_key", "unknown")
+                    continue
+                try:
+                    msg = decode(cls, payload)
+                except ProtocolError as exc:
+                    self._count(key, "dropped_undecodable", kind)
+                    if self.counts[key].dropped_undecodable == 1:
+                        log.warning("undecodable %s on %s: %s (further ones on this topic counted)", kind, key, exc)
+                    continue
+                cid = channels.get(key)
+                if cid is None:
+                    cid = channels[key] = self.writer.channel(key, schema(cls), MESSAGE_ENCODING)
+                self.writer.write(cid, payload, receive_ns, _stamp(msg) or receive_ns, getattr(msg, "seq", 0))
+                self._count(key, "written", kind)
+                self._count(key, "bytes", kind, len(payload))
+                self.writer.maybe_flush()
+        except BaseException as exc:  # disk full, ...: say so, keep the process alive to report it
+            self.error = exc
+            log.exception("recorder writer thread failed; recording stops at %s", self.path)
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def snapshot(self) -> dict[str, TopicCounts]:
+        with self._lock:
+            return {k: TopicCounts(**asdict(v)) for k, v in self.counts.items()}
+
+    def close(self, timeout_s: float = 10.0) -> dict[str, TopicCounts]:
+        """Drain the queue, write the per-topic metadata and the summary; returns the counts."""
+        if self._closed:
+            return self.snapshot()
+        self._closed = True
+        if self._thread.is_alive():
+            self._queue.put(_STOP)
+            self._thread.join(timeout=timeout_s)
+            if self._thread.is_alive():
+                log.error("writer thread did not finish within %.1f s; file left without summary", timeout_s)
+                return self.snapshot()
+        counts = self.snapshot()
+        if self.error is None:
+            self.writer.add_metadata(TOPICS_METADATA, {t: json.dumps(asdict(c), sort_keys=True)
+                                                       for t, c in sorted(counts.items())})
+            self.writer.add_metadata(RECORDING_METADATA + ".end", {
+                "stopped_ns": str(time.time_ns()),
+                "messages": str(sum(c.written for c in counts.values())),
+                "dropped": str(sum(c.dropped for c in counts.values())),
+            })
+            self.writer.close()
+        total = sum(c.written for c in counts.values())
+        dropped = sum(c.dropped for c in counts.values())
+        log.info("wrote %d messages on %d topics to %s (%d dropped)", total, len(counts), self.path, dropped)
+        return counts
+
+
+def _kind_or_unknown(key: str) -> str:
+    from protocol.errors import ProtocolError
+    from protocol.keys import parse
+
+    try:
+        return parse(key).kind
+    except ProtocolError:
+        return "unknown"
+
+
+def run(profile: Any, name: str = "recorder", duration_s: float | None = None, out: str | None = None) -> Path:
+    """Run the recorder service of ``profile`` until a signal (or ``duration_s``); returns the file."""
+    from protocol import keys
+    from services.runtime import Service
+
+    cfg = profile.services.get(name)
+    template = out or (cfg.out if cfg is not None else "recordings/{namespace}-{time}.mcap")
+    chunk_ms = float(getattr(cfg, "chunk_ms", 100.0))
+    compression = str(getattr(cfg, "compression", "lz4"))
+    queue_size = int(getattr(cfg, "queue_size", DEFAULT_QUEUE_SIZE))
+    path = output_path(template, profile.namespace, name)
+    svc = Service(name, profile)
+    svc.start()
+    recorder = Recorder(path, profile.namespace, chunk_ms, compression, queue_size, stats=svc.stats,
+                        info={"profile": str(profile.path), "service": name})
+    live_sub = None
+    try:
+        recorder.start()
+        svc.subscribe_raw(keys.everything(profile.namespace), recorder.on_sample)
+        live_sub = svc.session.liveliness().declare_subscriber(keys.all_health(profile.namespace),
+                                                               recorder.on_liveliness, history=True)
+        log.info("recording echo/%s/** to %s (chunk %.0f ms, %s)", profile.namespace, path, chunk_ms,
+                 recorder.compression)
+        svc.run(duration_s)
+    finally:
+        if live_sub is not None:
+            try:
+                live_sub.undeclare()
+            except Exception:  # session may be gone already
+                pass
+        svc.close()
+        recorder.close()
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m services.recorder --profile P [--set k=v] [--duration S] [--out F]``."""
+    from services.profile import load_profile
+    from services.runtime import configure_logging
+
+    ap = argparse.ArgumentParser(prog="services.recorder", description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--set", action="append", default=[], dest="overrides")
+    ap.add_argument("--name", default="recorder")
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    configure_logging(args.name)
+    run(load_profile(args.profile, args.overrides), args.name, args.duration, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
