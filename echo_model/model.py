@@ -100,8 +100,8 @@ def person_frame(obs: Tensor) -> tuple[Tensor, Tensor]:
     origin = last[:, PELVIS].clone()
     origin[:, 1] = 0.0
     across = (last[:, R_HIP] - last[:, L_HIP]) + (last[:, R_SHOULDER] - last[:, L_SHOULDER])
-    # forward = up x across, on the floor plane
-    fx, fz = -across[:, 2], across[:, 0]
+    # forward = up x across = (a_z, 0, -a_x): SMPL/InterGen convention (left hip at +X faces +Z)
+    fx, fz = across[:, 2], -across[:, 0]
     norm = torch.sqrt(fx * fx + fz * fz)
     degenerate = norm < 1e-6
     fx = torch.where(degenerate, torch.zeros_like(fx), fx / norm.clamp_min(1e-6))

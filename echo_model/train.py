@@ -116,6 +116,15 @@ def load_windows(specs: list[str], observe: int, horizon: int, stride: int, min_
     return parts
 
 
+def _check_windows(parts, model_cfg) -> None:
+    for w in parts:
+        if w.obs.shape[2] != model_cfg.observe or w.fut.shape[2] != model_cfg.horizon:
+            raise ValueError(f"windows of {w.obs.shape[2]}+{w.fut.shape[2]} frames do not match the model's "
+                             f"{model_cfg.observe}+{model_cfg.horizon}")
+        if len(w) == 0:
+            raise ValueError("no training windows")
+
+
 def to_batches(parts, text_encoder) -> Batches:
     obs = np.concatenate([w.obs for w in parts])
     texts = [t for w in parts for t in w.texts]
@@ -202,8 +211,12 @@ def _loss_weights(cfg: TrainConfig, model_cfg) -> LossWeights:
     return w
 
 
-def train(cfg: TrainConfig, text_encoder=None) -> dict:
-    """Train; returns a summary (epochs, losses, time, val error). Writes ``cfg.out``."""
+def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -> dict:
+    """Train; returns a summary (epochs, losses, time, val error). Writes ``cfg.out``.
+
+    ``windows``/``val_windows`` (lists of ``data.windows.Windows``) replace loading
+    ``cfg.data``/``cfg.val_data`` (used by tests and scripts that build windows themselves).
+    """
     from echo_model.text import TextEncoder
 
     if cfg.threads:
@@ -228,11 +241,14 @@ def train(cfg: TrainConfig, text_encoder=None) -> dict:
     model.to(cfg.device).train()
 
     text_encoder = text_encoder or TextEncoder()
-    parts = load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
+    parts = windows if windows is not None else load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
+    _check_windows(parts, model_cfg)
     data = to_batches(parts, text_encoder)
     val = None
-    if cfg.val_data:
-        val = to_batches(load_windows(cfg.val_data, model_cfg.observe, model_cfg.horizon, 1, 1), text_encoder)
+    if val_windows is not None or cfg.val_data:
+        vparts = val_windows if val_windows is not None else load_windows(cfg.val_data, model_cfg.observe, model_cfg.horizon, 1, 1)
+        _check_windows(vparts, model_cfg)
+        val = to_batches(vparts, text_encoder)
     weights = _loss_weights(cfg, model_cfg)
 
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
