@@ -79,7 +79,7 @@ class Params:
             raise SpecError(self.spec, f"{key}={raw!r} must be one of {list(choices)}")
         return raw
 
-    def get_int(self, key: str, default: int, minimum: int | None = None) -> int:
+    def get_int(self, key: str, default: int | None, minimum: int | None = None) -> int | None:
         raw = self._take(key)
         if raw is None:
             return default
