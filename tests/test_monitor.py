@@ -1,0 +1,111 @@
+"""Monitor: stage latencies from message stamps (hand-checkable), health gaps, and the CLI's JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from protocol import keys
+from protocol.codec import encode
+from protocol.messages import JointCommand, JointTarget, LatencySummary, ServiceStats
+from services.monitor import MonitorState
+from tests.recording_util import REPO, DT_NS, forecast, free_port, peer_session, pose, skeleton, write_profile
+
+MS = 1_000_000
+
+
+def _command(ns, input_ns, stamp_ns, seq):
+    msg = JointCommand(robot="tiago_dual", joint_names=["a", "b"], positions=np.zeros(2), velocities=np.zeros(2),
+                       accelerations=np.zeros(2), stamp_ns=stamp_ns, input_capture_time_ns=input_ns, seq=seq)
+    return keys.robot_command(ns, "tiago_dual"), encode(msg)
+
+
+def test_stage_latency_counts_the_first_message_per_input_and_health_gaps():
+    ns, t0 = "m", 1_900_000_000_000_000_000
+    st = MonitorState(ns)
+    for i in range(30):
+        cap = t0 + i * DT_NS
+        topic, msg, _ = skeleton(ns, "s0", "p0", i, t0, pose(0.0))
+        st.on_message(topic, encode(msg), cap + 3 * MS)
+        topic, fc, _ = forecast(ns, "s0", ["p0"], np.zeros((1, 45, 22, 3), np.float32), cap, i)
+        fc.published_time_ns = cap + 10 * MS
+        st.on_message(topic, encode(fc), cap + 11 * MS)
+        target = JointTarget(robot="tiago_dual", scene="s0", person="p0", joint_names=["a", "b"], fps=30.0,
+                             positions=np.zeros((45, 2)), start_time_ns=cap, input_capture_time_ns=cap)
+        st.on_message(keys.robot_target(ns, "tiago_dual"), encode(target), cap + 12 * MS)
+        for k in range(6):  # a 200 Hz smoother repeats the input: only the first command is a latency
+            st.on_message(*_command(ns, cap, cap + (15 + 5 * k) * MS, i * 6 + k), cap + (16 + 5 * k) * MS)
+    st.on_message(keys.robot_command(ns, "tiago_dual"), b"\x01garbage")
+    st.on_health("forecast", True, t0)
+    st.on_health("forecast", False, t0 + 1_000 * MS)
+    st.on_health("forecast", True, t0 + 1_400 * MS)
+    stats = ServiceStats(service="forecast", stamp_ns=t0, uptime_s=3.0, rates_hz={"published.forecast": 30.0},
+                         counters={"published.forecast": 90},
+                         latency_ms={"inference": LatencySummary(p50=4.0, p99=6.0, max=7.0, count=90)})
+    st.on_message(keys.stats(ns, "forecast"), encode(stats))
+    snap = st.snapshot(now_ns=t0 + 30 * DT_NS)
+    lat = snap["latency_ms"]
+    assert lat["capture_to_skeleton"] == {"p50": 3.0, "p99": 3.0, "max": 3.0, "count": 30}
+    assert lat["capture_to_forecast"] == {"p50": 10.0, "p99": 10.0, "max": 10.0, "count": 30}
+    assert lat["capture_to_target"]["p50"] == 12.0
+    assert lat["capture_to_command"] == {"p50": 15.0, "p99": 15.0, "max": 15.0, "count": 30}
+    cmd = snap["streams"][keys.robot_command(ns, "tiago_dual")]
+    assert cmd["count"] == 180 and snap["undecodable"] == {keys.robot_command(ns, "tiago_dual"): 1}
+    skel = snap["streams"][keys.skeleton(ns, "s0", "p0")]
+    assert skel["rate_hz"] == pytest.approx(30.0, rel=1e-3)
+    svc = snap["services"]["forecast"]
+    assert svc["alive"] and svc["health_changes"] == 3 and svc["gaps_s"] == [0.4]
+    assert svc["stats"]["latency_ms"]["inference"]["p99"] == 6.0
+
+
+def test_monitor_command_writes_json_of_live_streams(tmp_path):
+    zenoh = pytest.importorskip("zenoh")
+    ns = f"m{uuid.uuid4().hex[:8]}"
+    listen = free_port()
+    profile = write_profile(tmp_path / "p.yaml", ns, free_port(), connect=[f"tcp/127.0.0.1:{listen}"])
+    out = tmp_path / "monitor.json"
+    session = peer_session(listen_port=listen)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from services.cli import main; main()", "monitor", "--duration", "4", "--json", str(out),
+         "--profile", str(profile), "--no-live"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        token = session.liveliness().declare_token(keys.health(ns, "fakesvc"))
+        skel_pub = session.declare_publisher(keys.skeleton(ns, "s0", "p0"))
+        fc_pub = session.declare_publisher(keys.forecast(ns, "s0"))
+        stats_pub = session.declare_publisher(keys.stats(ns, "fakesvc"))
+        deadline = time.monotonic() + 20
+        while not (skel_pub.matching_status.matching and fc_pub.matching_status.matching):
+            assert time.monotonic() < deadline and proc.poll() is None, "monitor never subscribed"
+            time.sleep(0.02)
+        for i in range(60):  # 2 s at 30 Hz
+            cap = time.time_ns()
+            _, msg, _ = skeleton(ns, "s0", "p0", i, cap - i * DT_NS, pose(0.0))
+            skel_pub.put(encode(msg))
+            _, fc, _ = forecast(ns, "s0", ["p0"], np.zeros((1, 45, 22, 3), np.float32), cap, i)
+            fc.published_time_ns = cap + 10 * MS
+            fc_pub.put(encode(fc))
+            if i % 30 == 0:
+                stats_pub.put(encode(ServiceStats(service="fakesvc", stamp_ns=cap, uptime_s=i / 30, rates_hz={},
+                                                  counters={"n": i}, latency_ms={})))
+            time.sleep(1 / 30)
+        stdout, _ = proc.communicate(timeout=30)
+        token.undeclare()
+    finally:
+        session.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout.decode()
+    snap = json.loads(out.read_text())
+    assert snap["namespace"] == ns
+    skel = snap["streams"][keys.skeleton(ns, "s0", "p0")]
+    assert skel["count"] == 60 and 20.0 < skel["rate_hz"] < 40.0
+    assert snap["latency_ms"]["capture_to_forecast"]["p50"] == 10.0
+    assert snap["latency_ms"]["capture_to_forecast"]["count"] == 60
+    assert snap["services"]["fakesvc"]["alive"] and snap["services"]["fakesvc"]["stats"]["counters"] == {"n": 30}
+    assert b"latency from capture" in stdout  # the final table
