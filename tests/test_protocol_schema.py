@@ -35,7 +35,12 @@ def test_generated_code_matches_the_proto(tmp_path: Path):
     fresh = _serialized_descriptor((tmp_path / "echo_hri_pb2.py").read_text())
     committed = _serialized_descriptor(COMMITTED.read_text())
     assert fresh == committed, "protocol/schemas/echo_hri_pb2.py is stale: run python -m protocol.schemas.generate"
-    assert (tmp_path / "echo_hri_pb2.pyi").read_text() == (SCHEMA_DIR / "echo_hri_pb2.pyi").read_text()
+    banner = re.compile(r"^# Protobuf Python Version: (\S+)$", re.M)
+    fresh_version = banner.search((tmp_path / "echo_hri_pb2.py").read_text())
+    committed_version = banner.search(COMMITTED.read_text())
+    if fresh_version and committed_version and fresh_version.group(1) == committed_version.group(1):
+        # Same protoc: the stubs must be byte-identical (another protoc may format them differently).
+        assert (tmp_path / "echo_hri_pb2.pyi").read_text() == (SCHEMA_DIR / "echo_hri_pb2.pyi").read_text()
 
 
 def test_generated_code_passes_the_runtime_version_check():
