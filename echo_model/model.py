@@ -166,11 +166,14 @@ class PoseEncoder(nn.Module):
 class PoseDecoder(nn.Module):
     """MLP: (..., D) token -> (..., J, 3) pose. Swappable (e.g. the shared-latent decoder)."""
 
-    def __init__(self, num_joints: int, d_model: int, hidden: int | None = None) -> None:
+    def __init__(self, num_joints: int, d_model: int, hidden: int | None = None, zero_init: bool = False) -> None:
         super().__init__()
         hidden = hidden or 2 * d_model
         self.num_joints = num_joints
         self.net = nn.Sequential(nn.Linear(d_model, hidden), nn.GELU(), nn.Linear(hidden, num_joints * 3))
+        if zero_init:  # with the residual, training starts from zero-velocity (as siMLPe)
+            nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
 
     def forward(self, token: Tensor) -> Tensor:
         return self.net(token).unflatten(-1, (self.num_joints, 3))
@@ -226,7 +229,7 @@ class EchoModel(nn.Module):
         c = self.config = config
         d = c.d_model
         self.encoder = encoder if encoder is not None else PoseEncoder(c.num_joints, d)
-        self.decoder = decoder if decoder is not None else PoseDecoder(c.num_joints, d)
+        self.decoder = decoder if decoder is not None else PoseDecoder(c.num_joints, d, zero_init=c.residual_last_pose)
         self.register_buffer("time_emb", sinusoidal_embedding(c.window, d), persistent=False)
         self.person_emb = nn.Parameter(torch.zeros(2, d))
         if c.use_text:

@@ -26,8 +26,11 @@ def _skeleton_batch(b: int, p: int = 2, seed: int = 0) -> torch.Tensor:
 
 
 def _model(cfg: EchoConfig, seed: int = 0) -> EchoModel:
+    """A model as after some training: the zero-initialised output layer gets random weights."""
     torch.manual_seed(seed)
-    return EchoModel(cfg).eval()
+    m = EchoModel(cfg).eval()
+    torch.nn.init.normal_(m.decoder.net[-1].weight, std=0.05)
+    return m
 
 
 def _rot_y(angle: float) -> torch.Tensor:
@@ -171,6 +174,15 @@ def test_swappable_encoder_decoder_are_used():
     assert m.encoder is enc and m.decoder is dec
     m(_skeleton_batch(1))
     assert CountingEncoder.calls == 1
+
+
+def test_untrained_model_starts_at_zero_velocity():
+    torch.manual_seed(0)
+    m = EchoModel(SMALL).eval()
+    obs = _skeleton_batch(2)
+    with torch.no_grad():
+        pred = m(obs)["pred"]
+    assert torch.allclose(pred, obs[:, :, -1:].expand_as(pred), atol=1e-5)
 
 
 def test_dct_matrix_is_orthonormal():

@@ -1,0 +1,117 @@
+"""Training: a tiny run lowers the loss, resume continues exactly, augmentation is sound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from echo_model import checkpoint as ckpt_io
+from echo_model.data.types import InteractionSequence
+from echo_model.data.windows import make_windows
+from echo_model.losses import bone_lengths
+from echo_model.train import TrainConfig, augment, lr_lambda, train
+
+torch.set_num_threads(1)
+
+TINY = {"d_model": 32, "n_heads": 2, "n_self_layers": 1, "n_temporal_mlp": 1, "n_refine": 1, "dropout": 0.0}
+
+
+def _walking_pair(k: int, frames: int = 40) -> InteractionSequence:
+    """Two rigid skeletons walking toward each other at different speeds (learnable motion)."""
+    rng = np.random.default_rng(k)
+    pose = rng.normal(size=(22, 3)).astype(np.float32) * 0.2 + np.array([0, 1.0, 0], np.float32)
+    t = np.arange(frames, dtype=np.float32)[:, None, None] / 30.0
+    speed = 0.5 + 0.1 * k
+    p0 = pose + np.array([0, 0, -1.5], np.float32) + t * np.array([0, 0, speed], np.float32)
+    p1 = pose[..., ::1] * np.array([-1, 1, -1], np.float32) + np.array([0, 0, 1.5], np.float32) - t * np.array([0, 0, speed], np.float32)
+    joints = np.stack([p0, p1])
+    return InteractionSequence(f"walk{k}", joints, np.ones(joints.shape[:3], bool), 30.0, text="")
+
+
+def _windows(n: int = 4):
+    return [make_windows([_walking_pair(k) for k in range(n)], 15, 45, stride=2, allow_partial=True, min_future=5)]
+
+
+def _cfg(tmp_path, **kw) -> TrainConfig:
+    base = dict(data=["test:walking"], out=str(tmp_path / "m.pt"), epochs=4, batch_size=16, lr=3e-3, warmup_epochs=1,
+                decay=0.9, model_config=dict(TINY), progress=False, threads=1, augment=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_tiny_training_lowers_the_loss_and_writes_a_checkpoint(tmp_path):
+    summary = train(_cfg(tmp_path, epochs=6), windows=_windows())
+    losses = [h["loss"] for h in summary["history"]]
+    assert len(losses) == 6
+    assert losses[-1] < 0.5 * losses[0], losses
+    ck = ckpt_io.load(tmp_path / "m.pt")
+    assert ck.kind == "echo" and ck.layout == "intergen22" and ck.fps == 30.0
+    assert ck.data == ["test:walking"]
+    assert ck.metrics["history"][-1]["loss"] == pytest.approx(losses[-1])
+    assert ck.meta["train_time_s"] >= 0 and ck.code_version
+    assert not (tmp_path / "m.pt.resume").exists()  # completed: sidecar removed
+    model = ck.build()
+    assert model.config.d_model == 32
+
+
+def test_resume_continues_like_an_uninterrupted_run(tmp_path):
+    full_dir, part_dir = tmp_path / "full", tmp_path / "part"
+    full = train(_cfg(full_dir, epochs=3, augment=True), windows=_windows(2))
+    train(_cfg(part_dir, epochs=2, augment=True, keep_state=True), windows=_windows(2))
+    assert (part_dir / "m.pt.resume").exists()
+    resumed = train(_cfg(part_dir, epochs=3, augment=True, resume=True), windows=_windows(2))
+    assert [h["epoch"] for h in resumed["history"]] == [1, 2, 3]
+    assert resumed["history"][-1]["loss"] == pytest.approx(full["history"][-1]["loss"], rel=1e-4)
+    a = ckpt_io.load(full_dir / "m.pt").state_dict
+    b = ckpt_io.load(part_dir / "m.pt").state_dict
+    assert all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
+
+
+def test_resume_without_state_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="resume"):
+        train(_cfg(tmp_path, resume=True), windows=_windows(1))
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_mlp_trains(tmp_path):
+    train(_cfg(tmp_path, epochs=1, half=True), windows=_windows(1))
+    ft = train(_cfg(tmp_path, epochs=1, out=str(tmp_path / "ft.pt"), init=str(tmp_path / "m.pt")), windows=_windows(1))
+    assert ft["epochs"] == 1
+    with pytest.raises(ValueError, match="echo"):
+        train(_cfg(tmp_path, model="mlp", model_config={"d_model": 16, "n_blocks": 2}, init=str(tmp_path / "m.pt")),
+              windows=_windows(1))
+    mlp = train(_cfg(tmp_path, model="mlp", epochs=3, out=str(tmp_path / "mlp.pt"),
+                     model_config={"d_model": 16, "n_blocks": 2}), windows=_windows())
+    assert mlp["history"][-1]["loss"] < mlp["history"][0]["loss"]
+    assert ckpt_io.load(tmp_path / "mlp.pt").kind == "mlp"
+
+
+def test_augment_keeps_skeletons_rigid_and_swaps_persons():
+    rng = np.random.default_rng(0)
+    obs = torch.from_numpy(rng.normal(size=(64, 2, 3, 22, 3)).astype(np.float32))
+    fut = obs[:, :, -1:].repeat(1, 1, 2, 1, 1) + 0.1
+    ov = torch.from_numpy(rng.random((64, 2, 3, 22)) > 0.2)
+    fv = torch.ones(64, 2, 2, 22, dtype=torch.bool)
+    g = torch.Generator().manual_seed(0)
+    a_obs, a_ov, a_fut, a_fv = augment(obs, ov, fut, fv, g)
+    # Bone lengths are preserved as a multiset per person (mirror swaps left/right bones).
+    before = torch.sort(bone_lengths(obs), dim=-1).values
+    after = torch.sort(bone_lengths(a_obs), dim=-1).values
+    ok = [(torch.allclose(after[i], before[i], atol=1e-5) or torch.allclose(after[i], before[i].flip(0), atol=1e-5))
+          for i in range(64)]
+    assert all(ok)
+    # Heights (y) never change under rotation about Y / mirror; persons get swapped sometimes.
+    y_before = torch.sort(obs[..., 1].flatten(1), dim=1).values
+    y_after = torch.sort(a_obs[..., 1].flatten(1), dim=1).values
+    assert torch.allclose(y_before, y_after, atol=1e-5)
+    swapped = [not torch.allclose(a_obs[i, 0, :, :, 1].sort().values, obs[i, 0, :, :, 1].sort().values) for i in range(64)]
+    assert 5 < sum(swapped) < 59
+    assert a_ov.sum() == ov.sum()
+
+
+def test_lr_schedule_warmup_then_decay():
+    f = lr_lambda(5, 0.9)
+    assert [round(f(e), 6) for e in range(7)] == [0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 0.9]
+    assert math.isclose(f(10), 0.9 ** 5)
