@@ -549,3 +549,13 @@ def test_finite_float32_extremes_round_trip():
     back = decode(JointCommand, encode(c))
     assert back.positions.tobytes() == arr.tobytes()
     assert math.copysign(1.0, float(back.positions[3])) == -1.0
+
+
+def test_errors_quoting_hostile_input_stay_short():
+    p = pb_of(example_skeleton())
+    p.layout = "x" * 100_000
+    err = assert_rejected(SkeletonFrame, p.SerializeToString(), "layout")
+    assert len(str(err)) < 400 and err.reason.endswith("…")
+    with pytest.raises(ProtocolError) as info:
+        keys.parse("echo/n/" + "y" * 100_000)
+    assert len(str(info.value)) < 400
