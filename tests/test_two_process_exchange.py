@@ -60,6 +60,7 @@ def _frames(ns: str) -> list[tuple[str, SkeletonFrame]]:
     return out
 
 
+@pytest.mark.timeout(150)
 def test_two_processes_exchange_skeleton_frames_bit_for_bit(tmp_path: Path):
     ns = f"test{uuid.uuid4().hex[:10]}"
     port = _free_port()
