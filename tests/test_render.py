@@ -1,0 +1,166 @@
+"""Rendering recordings to video: frame counts, non-empty content, what is (not) drawn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from viz_recording_util import FPS, NS, SCENE, T0_NS, person_at, write_demo_recording  # noqa: E402
+
+from echo_model.recording_io import RecordingWriter  # noqa: E402
+from echo_model.viz import draw  # noqa: E402
+from echo_model.viz.camera import Camera  # noqa: E402
+from echo_model.viz.render import Renderer, RenderOptions, render  # noqa: E402
+from echo_model.viz.timeline import TimelineError, load_timeline  # noqa: E402
+from echo_model.viz.video import VideoError  # noqa: E402
+from protocol import keys  # noqa: E402
+from protocol.codec import encode, schema  # noqa: E402
+from protocol.messages import SkeletonFrame  # noqa: E402
+
+
+def _robot_available() -> str:
+    try:
+        from echo_model.robots.registry import get_robot
+
+        get_robot("tiago_dual")
+        return ""
+    except Exception as exc:  # noqa: BLE001 - any reason the URDF cannot be had
+        return f"tiago_dual URDF not available: {exc}"
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("viz") / "demo.mcap"
+    info = write_demo_recording(path, seconds=2.0)
+    return path, info
+
+
+def _colour_pixels(img: np.ndarray, bgr, tol: int = 40) -> int:
+    """Pixels near a colour in the drawing area (not the caption lines on top nor the legend below)."""
+    h = img.shape[0]
+    area = img[int(0.2 * h): h - 30]
+    return int((np.abs(area.astype(int) - np.array(bgr)).max(axis=2) < tol).sum())
+
+
+def _read_mp4(path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    return frames
+
+
+def test_mp4_has_expected_frames_and_content(recording, tmp_path):
+    path, info = recording
+    out = tmp_path / "out.mp4"
+    rep = render(path, out, RenderOptions(fps=30.0, width=480, height=270, robot=""))
+    expected = int(np.floor((info["last_ns"] - info["first_ns"]) * 30.0 / 1e9 + 1e-6)) + 1
+    assert rep.frames == expected == 60
+    frames = _read_mp4(out)
+    assert len(frames) == expected
+    assert frames[0].shape == (270, 480, 3)
+    blue, orange = draw.person_colours(0)[0], draw.person_colours(1)[0]
+    for f in (frames[0], frames[-1]):
+        assert f.std() > 5, "frame is blank"
+        assert _colour_pixels(f, blue) > 50 and _colour_pixels(f, orange) > 50, "both people are drawn"
+    assert rep.forecasts_shown == info["forecasts"]
+    assert not np.array_equal(frames[0], frames[-1]), "the scene moves"
+
+
+def test_gif_frames_follow_fps(recording, tmp_path):
+    from PIL import Image, ImageSequence
+
+    path, info = recording
+    out = tmp_path / "out.gif"
+    rep = render(path, out, RenderOptions(fps=10.0, width=320, height=180, robot=""))
+    expected = int(np.floor((info["last_ns"] - info["first_ns"]) * 10.0 / 1e9 + 1e-6)) + 1
+    assert rep.frames == expected == 20
+    with Image.open(out) as im:
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+        assert im.info.get("duration") == 100
+    assert len(frames) == expected
+    assert all(f.std() > 5 for f in frames)
+
+
+def test_forecast_is_drawn_in_its_own_colour(recording):
+    path, _ = recording
+    r = Renderer(load_timeline(path), RenderOptions(width=480, height=270, robot=""))
+    t = int(r.frame_times(30.0)[30])
+    img = r.draw(t, 30, 60)
+    cyan = draw.person_colours(0)[1]
+    assert _colour_pixels(img, cyan, tol=30) > 30
+    # without forecasts in the timeline no forecast colour appears
+    r.scene.forecasts.times.clear()
+    r.scene.forecasts.items.clear()
+    assert _colour_pixels(r.draw(t, 30, 60), cyan, tol=30) == 0
+
+
+def test_stale_person_is_not_drawn(tmp_path):
+    path = tmp_path / "leaves.mcap"
+    dt = int(1e9 / FPS)
+    with RecordingWriter(path) as w:
+        for f in range(45):
+            for i, pid in enumerate(("p0", "p1")):
+                if pid == "p1" and f >= 15:  # p1 leaves after 0.5 s
+                    continue
+                msg = SkeletonFrame(scene=SCENE, person=pid, layout="intergen22", joints=person_at(0.0, i),
+                                    capture_time_ns=T0_NS + f * dt, seq=f)
+                cid = w.channel(keys.skeleton(NS, SCENE, pid), schema(SkeletonFrame))
+                w.write(cid, encode(msg), T0_NS + f * dt, T0_NS + f * dt, f)
+    r = Renderer(load_timeline(path), RenderOptions(width=480, height=270, robot="", stale_s=0.3))
+    orange = draw.person_colours(1)[0]
+    assert _colour_pixels(r.draw(T0_NS + 10 * dt, 10, 45), orange) > 50
+    assert _colour_pixels(r.draw(T0_NS + 44 * dt, 44, 45), orange) == 0
+
+
+@pytest.mark.skipif(bool(_robot_available()), reason=_robot_available() or "-")
+def test_robot_is_drawn_from_fk(recording):
+    path, _ = recording
+    tl = load_timeline(path)
+    with_robot = Renderer(tl, RenderOptions(width=480, height=270))
+    assert with_robot.robot_fig is not None and with_robot.robot_person == "p1"
+    without = Renderer(tl, RenderOptions(width=480, height=270, robot=""))
+    t = int(with_robot.frame_times(30.0)[20])
+    assert _colour_pixels(with_robot.draw(t, 20, 60), draw.ROBOT, tol=25) > 40
+    assert _colour_pixels(without.draw(t, 20, 60), draw.ROBOT, tol=25) == 0
+
+
+def test_unknown_scene_names_the_scenes(recording, tmp_path):
+    path, _ = recording
+    with pytest.raises(TimelineError, match=r"scene 'nope'.*\['s0'\]"):
+        render(path, tmp_path / "x.mp4", RenderOptions(scene="nope", robot=""))
+
+
+def test_bad_output_extension(recording, tmp_path):
+    path, _ = recording
+    with pytest.raises(VideoError, match=r"\.avi"):
+        render(path, tmp_path / "x.avi", RenderOptions(robot=""))
+
+
+def test_camera_projection():
+    cam = Camera.look_at([0, 1, 5], [0, 1, 0], 640, 480)
+    uv, ok = cam.project(np.array([[0, 1, 0], [1, 1, 0], [0, 2, 0], [0, 1, 10]]))
+    np.testing.assert_allclose(uv[0], [320, 240])
+    assert uv[1, 0] > 320 and uv[2, 1] < 240  # +x is right, +y is up on screen
+    assert ok[:3].all() and not ok[3]  # behind the camera
+
+
+def test_cli_render(recording, tmp_path):
+    from typer.testing import CliRunner
+
+    from services.cli import app
+
+    path, _ = recording
+    out = tmp_path / "cli.gif"
+    res = CliRunner().invoke(app, ["render", str(path), "-o", str(out), "--no-robot", "--max-frames", "5",
+                                   "--size", "320x180"])
+    assert res.exit_code == 0, res.output
+    assert "5 frames" in res.output and out.is_file()
+    bad = CliRunner().invoke(app, ["render", str(path), "-o", str(tmp_path / "y.mp4"), "--scene", "zz"])
+    assert bad.exit_code == 2 and "zz" in bad.output
