@@ -52,11 +52,21 @@ def _name(field_name: str, value: Any) -> str:
 
 
 def _label(field_name: str, value: Any) -> str:
-    """A non-empty printable label that is not part of a key (joint names, map keys)."""
+    """A non-empty label that is not part of a key (joint names, map keys)."""
     if not isinstance(value, str) or not value:
         raise ProtocolError(field_name, f"must be a non-empty string, got {value!r}")
     if len(value) > MAX_NAME_CHARS:
         raise ProtocolError(field_name, f"longer than {MAX_NAME_CHARS} characters")
+    return _utf8(field_name, value)
+
+
+def _utf8(field_name: str, value: str) -> str:
+    """Protobuf strings are UTF-8: lone surrogates would fail deep inside the encoder."""
+    if not value.isascii():
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise ProtocolError(field_name, f"not encodable as UTF-8: {exc.reason} at {exc.start}") from None
     return value
 
 
@@ -66,7 +76,7 @@ def _text(field_name: str, value: Any) -> str:
         raise ProtocolError(field_name, f"must be a string, got {type(value).__name__}")
     if len(value) > MAX_TEXT_CHARS:
         raise ProtocolError(field_name, f"longer than {MAX_TEXT_CHARS} characters")
-    return value
+    return _utf8(field_name, value)
 
 
 def _uint(field_name: str, value: Any, upper: int) -> int:

@@ -559,3 +559,29 @@ def test_errors_quoting_hostile_input_stay_short():
     with pytest.raises(ProtocolError) as info:
         keys.parse("echo/n/" + "y" * 100_000)
     assert len(str(info.value)) < 400
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=8), st.text(max_size=8), st.text(max_size=8))
+def test_any_python_string_is_either_refused_at_construction_or_encodable(scene, text, label):
+    """Including lone surrogates, which UTF-8 cannot carry."""
+    builders = [
+        lambda: Intent(scene, text, 0, source=text),
+        lambda: JointCommand("r", [label], [0.0], [0.0], [0.0], 0, 0, 0),
+        lambda: ServiceStats("svc", 0, 0.0, rates_hz={label: 1.0}),
+    ]
+    for build in builders:
+        try:
+            msg = build()
+        except ProtocolError:
+            continue
+        assert decode(type(msg), encode(msg)) == msg
+
+
+def test_lone_surrogates_are_refused_by_name():
+    with pytest.raises(ProtocolError) as info:
+        Intent("s0", "\ud800", 0)
+    assert info.value.field == "text"
+    with pytest.raises(ProtocolError) as info:
+        JointCommand("r", ["a", "\udcff"], [0, 0], [0, 0], [0, 0], 0, 0, 0)
+    assert info.value.field == "joint_names[1]"
