@@ -1,0 +1,163 @@
+"""Train the shared human–robot latent space without paired data.
+
+Each step: a batch of human poses (body frame, random left/right mirror) and, per robot, a
+fresh batch of joint vectors drawn uniformly inside the limits and passed through FK. Limb
+directions from both sides feed the semantic triplet term; the other terms are per body.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from echo_model.retarget import losses as L
+from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
+from echo_model.retarget.semantics import human_limb_directions, mirror_body, robot_limb_directions
+from echo_model.robots.urdf import RobotModel
+
+log = logging.getLogger("echo_model.retarget.train")
+
+
+@dataclass
+class LossWeights:
+    triplet: float = 1.0
+    robot_rec: float = 1.0
+    human_rec: float = 1.0
+    cycle: float = 1.0
+    direction: float = 1.0  # extension beyond ImitationNet; 0 switches it off
+    limit: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 3000
+    batch: int = 256
+    lr: float = 1e-3
+    lr_final: float = 3e-5
+    seed: int = 0
+    latent_dim: int = 32
+    hidden: int = 256
+    layers: int = 3
+    negatives: int = 4
+    min_gap: float = 0.05
+    margin_scale: float = 1.0
+    weights: LossWeights = field(default_factory=LossWeights)
+    log_every: int = 100
+    time_limit_s: float | None = None  # stop early (and say so) past this wall time
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    model: SharedSpace
+    history: list[dict]
+    steps_done: int
+    seconds: float
+    stopped_early: bool
+
+
+def build_model(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig) -> SharedSpace:
+    model = SharedSpace(SharedSpaceConfig(cfg.latent_dim, cfg.hidden, cfg.layers, {r.name: r.num_joints for r in robots}))
+    both = np.concatenate([human_local, mirror_body(human_local)]).reshape(-1, 66)
+    model.set_human_stats(both.mean(0), both.std(0))
+    for r in robots:
+        model.set_robot_limits(r.name, r.lower, r.upper)
+    return model
+
+
+def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tensor, rng: np.random.Generator,
+               gen: torch.Generator, cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """All loss terms for one batch of body-frame humans (B, 22, 3); robots sampled inside."""
+    b = humans.shape[0]
+    h_dirs = human_limb_directions(humans)
+    z_h = model.encode_human(humans)
+    h_rec = model.decode_human(z_h)
+    std = model.human_std.reshape(22, 3)
+    terms = {"human_rec": L.reconstruction_loss(h_rec / std, humans / std)}
+    pool_z, pool_d, pool_dom = [z_h], [h_dirs], [torch.zeros(b, dtype=torch.long)]
+    rrec = cyc = dirl = lim = humans.new_zeros(())
+    for k, r in enumerate(robots, start=1):
+        q = torch.as_tensor(r.sample(b, rng), dtype=torch.float32)
+        with torch.no_grad():
+            r_dirs = robot_limb_directions(r.fk_body(q))
+        z_r = model.encode_robot(r.name, q)
+        qn_rec = model.decode_robot_normalized(r.name, z_r)
+        rrec = rrec + L.reconstruction_loss(qn_rec, model.normalize_q(r.name, q))
+        z_r2 = model.encode_robot(r.name, model.denormalize_q(r.name, qn_rec))
+        qn_h = model.decode_robot_normalized(r.name, z_h)
+        q_h = model.denormalize_q(r.name, qn_h)
+        z_h2 = model.encode_robot(r.name, q_h)
+        cyc = cyc + L.latent_cycle_loss(z_r, z_r2) + L.latent_cycle_loss(z_h, z_h2)
+        lim = lim + L.limit_penalty(qn_h)
+        if cfg.weights.direction > 0:
+            q_safe = model.denormalize_q(r.name, qn_h.clamp(-1.0, 1.0))
+            dirl = dirl + L.direction_loss(robot_limb_directions(r.fk_body(q_safe)), h_dirs)
+        pool_z.append(z_r)
+        pool_d.append(r_dirs)
+        pool_dom.append(torch.full((b,), k, dtype=torch.long))
+    n = len(robots)
+    terms.update(robot_rec=rrec / n, cycle=cyc / n, direction=dirl / n, limit=lim / n)
+    terms["triplet"] = L.triplet_loss(torch.cat(pool_z), torch.cat(pool_d), torch.cat(pool_dom), gen,
+                                      cfg.negatives, cfg.min_gap, cfg.margin_scale)
+    return terms
+
+
+def total_loss(terms: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
+    return sum(getattr(w, k) * v for k, v in terms.items())
+
+
+def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
+          model: SharedSpace | None = None) -> TrainResult:
+    """Train (or continue training ``model``) for ``cfg.steps`` steps on CPU/whatever torch uses."""
+    if len(human_local) < 2:
+        raise ValueError(f"need at least 2 human poses to train, got {len(human_local)}")
+    if not robots:
+        raise ValueError("need at least one robot to train")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    model = model or build_model(robots, human_local, cfg)
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    decay = math.log(cfg.lr_final / cfg.lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: math.exp(decay * min(s / max(cfg.steps, 1), 1.0)))
+    humans_all = torch.as_tensor(human_local, dtype=torch.float32)
+    history: list[dict] = []
+    t0 = time.perf_counter()
+    step, stopped = 0, False
+    running: dict[str, float] = {}
+    for step in range(1, cfg.steps + 1):
+        idx = torch.as_tensor(rng.integers(0, len(humans_all), cfg.batch))
+        h = humans_all[idx]
+        flip = torch.as_tensor(rng.random(cfg.batch) < 0.5)
+        h = torch.where(flip[:, None, None], mirror_body(h), h)
+        terms = loss_terms(model, robots, h, rng, gen, cfg)
+        loss = total_loss(terms, cfg.weights)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        for k, v in terms.items():
+            running[k] = running.get(k, 0.0) + float(v.detach())
+        running["total"] = running.get("total", 0.0) + float(loss.detach())
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+            row = {"step": step, "seconds": round(time.perf_counter() - t0, 1), **{k: v / n for k, v in running.items()}}
+            history.append(row)
+            running = {}
+            log.info("step %d %.0fs total %.4f tri %.4f rrec %.4f hrec %.4f cyc %.4f dir %.4f lim %.5f", step,
+                     row["seconds"], row["total"], row["triplet"], row["robot_rec"], row["human_rec"], row["cycle"],
+                     row["direction"], row["limit"])
+        if cfg.time_limit_s is not None and time.perf_counter() - t0 > cfg.time_limit_s:
+            stopped = True
+            log.warning("time limit %.0fs reached at step %d of %d", cfg.time_limit_s, step, cfg.steps)
+            break
+    model.eval()
+    return TrainResult(model, history, step, time.perf_counter() - t0, stopped)
