@@ -105,9 +105,12 @@ class MonitorState:
         try:
             parsed = parse(key)
             msg = decode(MESSAGE_FOR_KIND[parsed.kind], payload)
-        except (ProtocolError, KeyError):
+        except (ProtocolError, KeyError) as exc:
             with self._lock:
                 self.undecodable[key] = self.undecodable.get(key, 0) + 1
+                first = self.undecodable[key] == 1
+            if first:
+                log.warning("undecodable message on %s: %s (further ones on this key counted)", key, exc)
             return
         kind = parsed.kind
         with self._lock:

@@ -2,8 +2,8 @@
 
 Why it is built this way:
 
-* zenoh's callback thread only stamps the receive time and enqueues the raw payload (a bounded
-  queue; a full queue drops and counts, never blocks the network);
+* zenoh's callback thread only stamps the receive time and enqueues the raw payload (a queue
+  bounded in messages and bytes; a full queue drops and counts, never blocks the network);
 * one writer thread decodes each payload with ``protocol.codec`` (undecodable → dropped and
   counted, so a file only holds messages its schemas describe), writes it on the channel of its
   key, and closes a chunk whenever the oldest unflushed message is half of ``chunk_ms`` old, so a
@@ -35,6 +35,7 @@ from echo_model.recording_io import JSON_ENCODING, JsonSchema, RecordingError, R
 log = logging.getLogger("echo.recorder")
 
 DEFAULT_QUEUE_SIZE = 20_000
+DEFAULT_QUEUE_BYTES = 256 << 20  # a burst of huge (garbage) payloads must not exhaust memory
 MAX_STATS_TOPICS = 80
 TOPICS_METADATA = "echo-hri.topics"
 RECORDING_METADATA = "echo-hri.recording"
@@ -94,7 +95,8 @@ class Recorder:
     """
 
     def __init__(self, path: str | Path, namespace: str, chunk_ms: float = 100.0, compression: str = "lz4",
-                 queue_size: int = DEFAULT_QUEUE_SIZE, stats: Any = None, info: dict[str, str] | None = None) -> None:
+                 queue_size: int = DEFAULT_QUEUE_SIZE, stats: Any = None, info: dict[str, str] | None = None,
+                 max_queue_bytes: int = DEFAULT_QUEUE_BYTES) -> None:
         if compression == "zstd":
             try:
                 import zstandard  # noqa: F401
@@ -107,6 +109,8 @@ class Recorder:
         self.chunk_ms = chunk_ms
         self.compression = compression
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.max_queue_bytes = max_queue_bytes
+        self._queued_bytes = 0
         self._stats = stats
         self._lock = threading.Lock()
         self.counts: dict[str, TopicCounts] = {}
@@ -158,13 +162,21 @@ class Recorder:
     def offer(self, key: str, payload: bytes, receive_ns: int | None = None) -> bool:
         """Enqueue one sample; False (and counted) when the queue is full. Never blocks."""
         receive_ns = time.time_ns() if receive_ns is None else receive_ns
-        self._count(key, "received", _kind_or_unknown(key))
-        try:
-            self._queue.put_nowait((key, payload, receive_ns, None))
-        except queue.Full:
-            self._count(key, "dropped_queue_full", _kind_or_unknown(key))
-            return False
-        return True
+        kind = _kind_or_unknown(key)
+        self._count(key, "received", kind)
+        with self._lock:
+            fits = self._queued_bytes + len(payload) <= self.max_queue_bytes
+            if fits:
+                self._queued_bytes += len(payload)
+        if fits:
+            try:
+                self._queue.put_nowait((key, payload, receive_ns, None))
+                return True
+            except queue.Full:
+                with self._lock:
+                    self._queued_bytes -= len(payload)
+        self._count(key, "dropped_queue_full", kind)
+        return False
 
     def offer_health(self, service_key: str, alive: bool, receive_ns: int | None = None) -> None:
         receive_ns = time.time_ns() if receive_ns is None else receive_ns
@@ -208,6 +220,9 @@ class Recorder:
                 if item is _STOP:
                     break
                 key, payload, receive_ns, alive = item
+                if payload is not None:
+                    with self._lock:
+                        self._queued_bytes -= len(payload)
                 if payload is None:  # health event
                     cid = channels.get(key)
                     if cid is None:
