@@ -129,3 +129,19 @@ def test_real_data_geometry():
     shakes = [s for s in seqs if s.label == "shaking_hands"]
     closest = [np.linalg.norm(s.joints[0, :, J["r_wrist"]] - s.joints[1, :, J["r_wrist"]], axis=-1).min() for s in shakes]
     assert np.median(closest) < 0.12
+
+
+@needs_sbu
+def test_real_data_is_right_handed():
+    """In handshakes each person's forward, (l_hip - r_hip) x up, points at the partner.
+
+    A left-handed (mirrored) frame would flip it; this is what the axis choice rests on.
+    """
+    seqs = [s for s in load("sbu?pairs=s01s02,s02s06,s03s04,s06s04") if s.label == "shaking_hands"]
+    assert seqs
+    for s in seqs:
+        j = s.joints
+        across = j[:, :, J["l_hip"]] - j[:, :, J["r_hip"]]
+        fwd = np.cross(across, np.array([0.0, 1.0, 0.0]))
+        to_other = j[::-1, :, J["pelvis"]] - j[:, :, J["pelvis"]]
+        assert ((fwd * to_other).sum(-1) > 0).mean() > 0.9, s.name

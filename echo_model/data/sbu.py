@@ -7,8 +7,8 @@ Geometry, in order:
 1. Units: X = 1280 - 2560 x, Y = 960 - 1920 y, Z = 1280 z (mm), then /1000 -> metres.
    Handedness: x grows to the image right, so X grows to the image *left*; with Y up and Z
    away from the camera, (left, up, away) is already right-handed (left x up = away). We
-   checked it on the data: with these axes each person's forward (left-hip-to-right-hip
-   across-vector x up) points at the other person in every handshake clip, so no flip.
+   checked it on the data: with these axes each person's forward, (l_hip - r_hip) x up,
+   points at the other person in the handshake clips, so no flip.
 2. Camera tilt (~9 deg about the camera's X axis): estimated per actor-pair folder (one
    recording session) as the rotation about X that makes the mean pelvis->neck vector over all
    its clips vertical. Per clip would be biased by leaning (pushing, hugging).
