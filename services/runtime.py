@@ -1,0 +1,411 @@
+"""Runtime primitives shared by every ECHO-HRI process: session, health, stats, shutdown.
+
+Every service is one OS process built on ``Service``:
+
+* a zenoh session opened from the profile's ``zenoh`` section (``zenoh_config``);
+* a liveliness token on ``echo/<ns>/health/<service>`` so the launcher and monitor see it live;
+* ``ServiceStats`` once a second on ``echo/<ns>/stats/<service>`` from a ``StatsCollector``;
+* ``subscribe(key, handler)`` that decodes with ``protocol.codec`` and, on a ``ProtocolError``,
+  logs once per (kind, field), counts it and keeps going: one bad publisher must not kill a stage;
+* a single-threaded event loop (``run``): zenoh callbacks only decode and enqueue, handlers and
+  timers run on the loop thread, so service code needs no locks;
+* SIGINT/SIGTERM → the loop ends, everything is undeclared and the session closed.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from protocol import keys
+from protocol.errors import ProtocolError
+from services.profile import Profile, ZenohSection
+
+LATENCY_WINDOW = 2048  # samples kept per latency series (≈ 1 min at 30 Hz)
+
+
+# ----------------------------------------------------------------------------- zenoh config
+
+
+def zenoh_config(section: ZenohSection, role: str = "service", connect: list[str] | None = None) -> Any:
+    """Build a ``zenoh.Config`` for a service (``role="service"``) or the router process.
+
+    The router listens on ``section.router``; every other process runs in ``section.mode``
+    (peer/client), connects to the router plus ``section.connect``, and as a peer listens on
+    ``section.listen`` so gossip can link peers directly.
+    """
+    import zenoh
+
+    cfg = zenoh.Config()
+    if role == "router":
+        if not section.router:
+            raise ValueError("zenoh.router: the router process needs an endpoint to listen on")
+        mode, listen, conn = "router", [section.router], list(section.connect)
+    else:
+        mode = section.mode
+        conn = list(connect if connect is not None else section.connect)
+        if section.router and section.router not in conn:
+            conn.insert(0, section.router)
+        listen = [] if mode == "client" else list(section.listen)
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    cfg.insert_json5("connect/endpoints", json.dumps(conn))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(section.multicast)))
+    cfg.insert_json5("timestamping/enabled", json.dumps(bool(section.timestamping)))
+    return cfg
+
+
+def open_session(section: ZenohSection, role: str = "service", wait_s: float = 10.0) -> Any:
+    """Open the session; a client retries for ``wait_s`` because the router may start later.
+
+    (A peer opens at once and zenoh keeps retrying its connect endpoints in the background.)
+    """
+    import zenoh
+
+    deadline = time.monotonic() + wait_s
+    delay = 0.05
+    while True:
+        try:
+            return zenoh.open(zenoh_config(section, role))
+        except zenoh.ZError:
+            if role == "router" or section.mode != "client" or time.monotonic() >= deadline:
+                raise
+            time.sleep(delay)
+            delay = min(delay * 2, 1.0)
+
+
+# ----------------------------------------------------------------------------- stats
+
+
+@dataclass
+class _Series:
+    samples: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
+    count: int = 0
+
+
+class StatsCollector:
+    """Counters, rates and latency percentiles of one process; thread-safe.
+
+    Rates are counter deltas over the time since the previous ``snapshot`` (so the 1 Hz stats
+    publisher reports per-second rates); latency percentiles cover the last ``LATENCY_WINDOW``
+    samples of each series.
+    """
+
+    def __init__(self, service: str, clock: Callable[[], float] = time.monotonic) -> None:
+        self.service = service
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._counters: dict[str, int] = {}
+        self._latency: dict[str, _Series] = {}
+        self._started = clock()
+        self._last_t = self._started
+        self._last_counts: dict[str, int] = {}
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counters[name] = self._counters.get(name, 0) + n
+
+    def latency(self, name: str, ms: float) -> None:
+        with self._lock:
+            s = self._latency.setdefault(name, _Series())
+            s.samples.append(float(ms))
+            s.count += 1
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counters)
+
+    def percentiles(self, name: str) -> tuple[float, float, float, int]:
+        """(p50, p99, max, total count) of a latency series; NaNs when empty."""
+        with self._lock:
+            s = self._latency.get(name)
+            values = np.fromiter(s.samples, float) if s else np.empty(0)
+            count = s.count if s else 0
+        if values.size == 0:
+            return float("nan"), float("nan"), float("nan"), count
+        p50, p99 = np.percentile(values, [50, 99])
+        return float(p50), float(p99), float(values.max()), count
+
+    def snapshot(self) -> Any:
+        """A ``protocol.messages.ServiceStats`` of now; advances the rate window."""
+        from protocol.messages import LatencySummary, ServiceStats
+
+        now = self._clock()
+        with self._lock:
+            dt = max(now - self._last_t, 1e-9)
+            counters = dict(self._counters)
+            rates = {k: (v - self._last_counts.get(k, 0)) / dt for k, v in counters.items()}
+            self._last_t, self._last_counts = now, counters
+            names = list(self._latency)
+        latency = {}
+        for name in names:
+            p50, p99, mx, count = self.percentiles(name)
+            if count:
+                latency[name] = LatencySummary(p50=p50, p99=p99, max=mx, count=count)
+        return ServiceStats(
+            service=self.service,
+            stamp_ns=time.time_ns(),
+            uptime_s=now - self._started,
+            rates_hz=rates,
+            counters=counters,
+            latency_ms=latency,
+        )
+
+
+# ----------------------------------------------------------------------------- service
+
+
+class _Stop(Exception):
+    pass
+
+
+class Service:
+    """One ECHO-HRI process: session + health token + stats + event loop + clean shutdown.
+
+    Use as a context manager or call ``start()``/``close()``::
+
+        with Service("forecast", profile) as svc:
+            svc.subscribe(keys.all_skeletons(svc.ns), on_frame)
+            svc.every(1 / 30, tick)
+            svc.run()
+    """
+
+    def __init__(self, name: str, profile: Profile, stats_period_s: float = 1.0, install_signals: bool = True) -> None:
+        self.name = keys._chunk("service", name)
+        self.profile = profile
+        self.ns = profile.namespace
+        self.log = logging.getLogger(f"echo.{name}")
+        self.stats = StatsCollector(name)
+        self.session: Any = None
+        self._stats_period = stats_period_s
+        self._install_signals = install_signals
+        self._token: Any = None
+        self._subs: list[Any] = []
+        self._pubs: dict[str, Any] = {}
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
+        self._tick = itertools.count()
+        self._stop = threading.Event()
+        self._stats_thread: threading.Thread | None = None
+        self._rejected_logged: set[tuple[str, str]] = set()
+        self._closed = False
+        self._old_handlers: dict[int, Any] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def __enter__(self) -> "Service":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> "Service":
+        role = "router" if self.profile.services.get(self.name, None) is not None and \
+            self.profile.services[self.name].kind == "router" else "service"
+        self.session = open_session(self.profile.zenoh, role)
+        self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
+        if self._install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        self._stats_thread = threading.Thread(target=self._stats_loop, name=f"{self.name}-stats", daemon=True)
+        self._stats_thread.start()
+        self.log.info("started (ns=%s, zid=%s, mode=%s)", self.ns, self.session.zid(), role if role == "router" else self.profile.zenoh.mode)
+        return self
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.log.info("signal %s: stopping", signal.Signals(signum).name)
+        self.stop()
+
+    def stop(self) -> None:
+        """Ask the loop to end (thread-safe, idempotent)."""
+        self._stop.set()
+        self._queue.put(None)
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.stop()
+        if self._stats_thread is not None:
+            self._stats_thread.join(timeout=2.0)
+        for sub in self._subs:
+            _quiet(sub.undeclare)
+        for pub in self._pubs.values():
+            _quiet(pub.undeclare)
+        if self._token is not None:
+            _quiet(self._token.undeclare)
+        if self.session is not None:
+            _quiet(self.session.close)
+        for sig, old in self._old_handlers.items():
+            _quiet(lambda: signal.signal(sig, old))
+        self.log.info("stopped")
+
+    # -- publish / subscribe ---------------------------------------------------------------
+
+    def publisher(self, key: str) -> Any:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(key)
+        return pub
+
+    def publish(self, key: str, msg: Any) -> None:
+        """Encode and put ``msg`` on ``key``; counts ``published.<kind>``."""
+        from protocol.codec import encode
+
+        self.publisher(key).put(encode(msg))
+        self.stats.count(f"published.{_kind_of(key)}")
+
+    def subscribe(self, key: str, handler: Callable[[Any], None], *, inline: bool = False, cls: type | None = None) -> None:
+        """Decode every sample on ``key`` and hand the message to ``handler``.
+
+        The message class comes from the concrete key's kind (``protocol.codec.MESSAGE_FOR_KIND``)
+        unless ``cls`` is given. Handlers run on the loop thread (``run``) unless ``inline``, in
+        which case they run on zenoh's callback thread (for latency-critical, lock-aware code).
+        """
+        from protocol.codec import MESSAGE_FOR_KIND, decode
+
+        def on_sample(sample: Any) -> None:
+            k = str(sample.key_expr)
+            try:
+                kind = keys.parse(k).kind
+                target = cls or MESSAGE_FOR_KIND[kind]
+                msg = decode(target, sample.payload.to_bytes())
+            except ProtocolError as exc:
+                self._reject(k, exc)
+                return
+            except KeyError:
+                self._reject(k, ProtocolError("key", f"no message class for kind of {k!r}"))
+                return
+            self.stats.count(f"received.{kind}")
+            if inline:
+                self._call(handler, msg)
+            else:
+                self._queue.put((handler, msg))
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key: str, handler: Callable[[Any], None]) -> None:
+        """Samples without decoding (recorder); handler runs on zenoh's thread."""
+        self._subs.append(self.session.declare_subscriber(key, handler))
+
+    def _reject(self, key: str, exc: ProtocolError) -> None:
+        try:
+            kind = keys.parse(key).kind
+        except ProtocolError:
+            kind = "unknown"
+        self.stats.count(f"rejected.{kind}")
+        tag = (kind, exc.field)
+        if tag not in self._rejected_logged:
+            self._rejected_logged.add(tag)
+            self.log.warning("rejected %s on %s: %s (further %s/%s rejections counted, not logged)",
+                             kind, key, exc, kind, exc.field)
+
+    # -- loop ------------------------------------------------------------------------------
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the loop thread every ``period_s`` (fixed rate, no drift)."""
+        if period_s <= 0:
+            raise ValueError(f"timer period must be > 0, got {period_s}")
+        heapq.heappush(self._timers, (time.monotonic() + period_s, next(self._tick), period_s, fn))
+
+    def post(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the loop thread soon (thread-safe)."""
+        self._queue.put((lambda _: fn(), None))
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Process handlers and timers until ``stop()``, a signal, or ``duration_s``."""
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            while self._timers and self._timers[0][0] <= now:
+                due, tid, period, fn = heapq.heappop(self._timers)
+                nxt = due + period
+                if nxt < now:  # fell behind (long model call): skip, don't burst
+                    nxt = now + period - ((now - due) % period)
+                heapq.heappush(self._timers, (nxt, tid, period, fn))
+                self._call(fn)
+                now = time.monotonic()
+            wake = min([t[0] for t in self._timers[:1]] + ([deadline] if deadline else []), default=now + 0.5)
+            timeout = max(0.0, min(wake - time.monotonic(), 0.5))
+            try:
+                item = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                continue
+            self._drain(item)
+
+    def _drain(self, item: Any) -> None:
+        while item is not None:
+            handler, msg = item
+            self._call(handler, msg)
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+        # None = wake-up for stop; fall through
+
+    def _call(self, fn: Callable, *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception:  # a bad message/handler bug must not end the service
+            self.stats.count("handler_errors")
+            self.log.exception("handler %s failed", getattr(fn, "__name__", fn))
+
+    def _stats_loop(self) -> None:
+        key = keys.stats(self.ns, self.name)
+        from protocol.codec import encode
+
+        pub = self.session.declare_publisher(key)
+        try:
+            while not self._stop.wait(self._stats_period):
+                try:
+                    pub.put(encode(self.stats.snapshot()))
+                except Exception:
+                    self.log.exception("stats publish failed")
+        finally:
+            _quiet(pub.undeclare)
+
+
+def _kind_of(key: str) -> str:
+    try:
+        return keys.parse(key).kind
+    except ProtocolError:
+        return "other"
+
+
+def _quiet(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except Exception:  # shutdown best effort: the session may already be gone
+        pass
+
+
+def now_ns() -> int:
+    """Host wall clock in ns: the clock all capture/latency stamps use (same-host compare)."""
+    return time.time_ns()
+
+
+def configure_logging(service: str, level: int = logging.INFO) -> None:
+    """Log lines carry the service name, so the launcher's prefixed stream stays readable."""
+    root = logging.getLogger()
+    if not root.handlers:
+        logging.basicConfig(level=level, format=f"%(asctime)s %(levelname)s [{service}:%(name)s] %(message)s")
+    os.environ.setdefault("RUST_LOG", "warn")

@@ -1,0 +1,178 @@
+"""Test helpers for the live system: isolated namespaces, free ports, profiles, processes.
+
+Every integration test gets its own namespace and its own router port, so tests (and the
+engineers running them at once on one machine) never see each other's traffic: multicast
+scouting is off and the only meeting point is the test's router endpoint on loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (bind to 0, read, release)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def unique_namespace(prefix: str = "t") -> str:
+    return f"{prefix}{uuid.uuid4().hex[:10]}"
+
+
+def profile_dict(namespace: str, port: int, services: dict[str, Any] | None = None, **sections: Any) -> dict[str, Any]:
+    """A loopback test profile: peer mode, multicast off, router at tcp/127.0.0.1:<port>."""
+    raw: dict[str, Any] = {
+        "namespace": namespace,
+        "zenoh": {"mode": "peer", "router": f"tcp/127.0.0.1:{port}", "listen": ["tcp/127.0.0.1:0"], "multicast": False},
+        "scenes": [{"id": "s0", "persons": ["p0", "p1"]}],
+        "robot": {"name": "tiago_dual", "stands_in_for": "p1"},
+        "services": services if services is not None else {"router": {}},
+    }
+    raw.update(sections)
+    return raw
+
+
+def write_profile(directory: Path, namespace: str, port: int, services: dict[str, Any] | None = None,
+                  name: str = "profile.yaml", **sections: Any) -> Path:
+    path = Path(directory) / name
+    path.write_text(yaml.safe_dump(profile_dict(namespace, port, services, **sections), sort_keys=False))
+    return path
+
+
+def cli_command(*args: str) -> list[str]:
+    """The ``echo-hri`` CLI run by this interpreter (works without the console script on PATH)."""
+    return [sys.executable, "-c", "from services.cli import main; main()", *args]
+
+
+class ServiceProcess:
+    """A spawned ``echo-hri ...`` process whose output goes to a log file for post-mortems."""
+
+    def __init__(self, args: list[str], log_path: Path, env: dict[str, str] | None = None) -> None:
+        self.args = args
+        self.log_path = Path(log_path)
+        self._log = open(self.log_path, "wb")
+        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        self.proc = subprocess.Popen(cli_command(*args), cwd=REPO_ROOT, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=full_env, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            os.kill(self.proc.pid, sig)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait, then SIGKILL; returns the exit code."""
+        if self.alive():
+            self.signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+def spawn_service(service: str, profile: Path, log_dir: Path, *extra: str) -> ServiceProcess:
+    return ServiceProcess(["run", service, "--profile", str(profile), *extra], Path(log_dir) / f"{service}.log")
+
+
+def wait_until(pred: Callable[[], Any], timeout: float, interval: float = 0.05, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.1f}s waiting for {what}")
+
+
+class Probe:
+    """A test-side zenoh peer that records decoded messages per key expression."""
+
+    def __init__(self, endpoint: str) -> None:
+        import zenoh
+
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps("peer"))
+        cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("timestamping/enabled", "true")
+        self.session = zenoh.open(cfg)
+        self._lock = threading.Lock()
+        self._subs: list[Any] = []
+        self.messages: dict[str, list[tuple[str, Any, int]]] = {}
+
+    def collect(self, key: str, cls: type | None = None) -> list[tuple[str, Any, int]]:
+        """Start recording (key, message, receive_time_ns) for ``key``; returns the live list."""
+        from protocol import keys
+        from protocol.codec import MESSAGE_FOR_KIND, decode
+
+        bucket = self.messages.setdefault(key, [])
+
+        def on_sample(sample: Any) -> None:
+            t = time.time_ns()
+            k = str(sample.key_expr)
+            msg = decode(cls or MESSAGE_FOR_KIND[keys.parse(k).kind], sample.payload.to_bytes())
+            with self._lock:
+                bucket.append((k, msg, t))
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        return bucket
+
+    def alive_tokens(self, key: str) -> set[str]:
+        """Key expressions of liveliness tokens alive now under ``key``."""
+        replies = self.session.liveliness().get(key, timeout=1.0)
+        return {str(r.ok.key_expr) for r in replies if r.ok is not None}
+
+    def put(self, key: str, msg: Any) -> None:
+        from protocol.codec import encode
+
+        self.session.put(key, encode(msg))
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self.session.close()
+
+
+def open_router(port: int) -> Any:
+    """An in-process zenoh router on tcp/127.0.0.1:<port> (cheaper than a process in unit tests)."""
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("router"))
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("timestamping/enabled", "true")
+    return zenoh.open(cfg)
