@@ -111,7 +111,7 @@ def _real(field_name: str, value: Any, low: float = 0.0, high: float = math.inf,
 
 
 def _names(field_name: str, values: Any, check, max_count: int) -> list[str]:
-    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+    if not isinstance(values, (list, tuple)):
         raise ProtocolError(field_name, f"must be a list of strings, got {type(values).__name__}")
     out = [check(f"{field_name}[{i}]", v) for i, v in enumerate(values)]
     if not out:
@@ -128,8 +128,9 @@ def _array(field_name: str, value: Any, dtype: type = np.float32) -> np.ndarray:
     if value is None:
         raise ProtocolError(field_name, "is required")
     try:
-        arr = np.asarray(value, dtype=dtype)
-    except (TypeError, ValueError) as exc:
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow to inf is reported below
+            arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ProtocolError(field_name, f"not convertible to {np.dtype(dtype).name}: {exc}") from None
     if arr.nbytes > MAX_ARRAY_BYTES:
         raise ProtocolError(field_name, f"{arr.nbytes} bytes, at most {MAX_ARRAY_BYTES} allowed")

@@ -585,3 +585,42 @@ def test_lone_surrogates_are_refused_by_name():
     with pytest.raises(ProtocolError) as info:
         JointCommand("r", ["a", "\udcff"], [0, 0], [0, 0], [0, 0], 0, 0, 0)
     assert info.value.field == "joint_names[1]"
+
+
+wild_values = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(), st.text(max_size=6),
+    st.binary(max_size=6), st.lists(st.text(max_size=4), max_size=3),
+    st.dictionaries(st.text(max_size=4), st.one_of(st.floats(), st.integers(-5, 5), st.text(max_size=2)), max_size=2),
+    hnp.arrays(st.sampled_from([np.float32, np.float64, np.int64, np.bool_]),
+               hnp.array_shapes(min_dims=0, max_dims=4, max_side=4)),
+)
+
+
+@pytest.mark.parametrize("cls", [*MESSAGES, LatencySummary], ids=lambda c: c.__name__)
+def test_construction_from_wild_values_raises_only_protocol_error(cls):
+    """Bad input to a constructor yields ProtocolError naming a field, nothing else."""
+    import dataclasses
+
+    field_names = [f.name for f in dataclasses.fields(cls)]
+    valid_example = {
+        SkeletonFrame: example_skeleton(), Forecast: example_forecast(), Intent: Intent("s0", "t", 0),
+        JointTarget: example_target(), JointCommand: example_command(),
+        ServiceStats: ServiceStats("svc", 0, 0.0, latency_ms={"e": LatencySummary(1, 2, 3, 4)}),
+        LatencySummary: LatencySummary(1, 2, 3, 4),
+    }[cls]
+
+    @settings(max_examples=150, deadline=None)
+    @given(st.sets(st.sampled_from(field_names), min_size=1, max_size=3), st.data())
+    def check(replaced, data):
+        kwargs = {name: getattr(valid_example, name) for name in field_names}
+        for name in replaced:
+            kwargs[name] = data.draw(wild_values, label=name)
+        try:
+            msg = cls(**kwargs)
+        except ProtocolError as exc:
+            assert exc.field.split("[")[0].split(".")[0].split(" ")[0] in field_names, exc
+            return
+        if cls is not LatencySummary:
+            assert decode(cls, encode(msg)) == msg
+
+    check()
