@@ -1,0 +1,144 @@
+"""Forecast speed: ECHO (one shot) vs an autoregressive GRU of similar size, same run.
+
+Measures, on CPU with ``--threads`` (default 2):
+- latency of one dyad (batch 1): p50 / p99 / mean over ``--iters`` calls;
+- throughput for batches of 8 and 32 dyads (dyads per second);
+- training time per epoch: ms per optimizer step (batch 64, forward + backward + AdamW)
+  times the steps of one epoch of ``--epoch-windows`` windows (SBU train, stride 2 = 2465).
+
+ECHO uses the shipped weights when present (speed does not depend on the weights' values);
+the AR baseline is untrained (same reason) and printed with its parameter count. Ratios are
+AR / ECHO measured in this run.
+
+    python bench/forecast_bench.py [--threads 2] [--iters 300] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import torch
+
+from echo_model import checkpoint as ckpt_io
+from echo_model.baselines import ARConfig, AutoregressiveBaseline
+from echo_model.model import EchoConfig, EchoModel, count_parameters
+
+
+def _obs(b: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, 2, 15, 22, 3, generator=g) * 0.2
+    x[:, 1, ..., 2] += 1.5
+    return x
+
+
+def latency_ms(model, iters: int, text: bool) -> dict:
+    obs = _obs(1)
+    emb, has = (torch.randn(1, 384), torch.tensor([True])) if text else (None, None)
+    times = []
+    with torch.inference_mode():
+        for _ in range(20):
+            model(obs, emb, has)
+        for _ in range(iters):
+            t = time.perf_counter()
+            model(obs, emb, has)
+            times.append((time.perf_counter() - t) * 1000)
+    a = np.asarray(times)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean())}
+
+
+def throughput(model, batch: int, seconds: float, text: bool) -> float:
+    obs = _obs(batch)
+    emb, has = (torch.randn(batch, 384), torch.ones(batch, dtype=torch.bool)) if text else (None, None)
+    n = 0
+    with torch.inference_mode():
+        model(obs, emb, has)
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            model(obs, emb, has)
+            n += 1
+    return n * batch / (time.perf_counter() - t0)
+
+
+def train_step_ms(model, steps: int, batch: int, text: bool) -> float:
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    obs, fut = _obs(batch), _obs(batch, 1).repeat(1, 1, 3, 1, 1)
+    emb, has = (torch.randn(batch, 384), torch.ones(batch, dtype=torch.bool)) if text else (None, None)
+    times = []
+    for i in range(steps + 2):
+        t = time.perf_counter()
+        out = model(obs, emb, has)
+        loss = (out["pred"] - fut).pow(2).mean() + (out["ind"] - fut).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if i >= 2:
+            times.append((time.perf_counter() - t) * 1000)
+    model.eval()
+    return float(np.median(times))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--iters", type=int, default=300)
+    ap.add_argument("--seconds", type=float, default=2.0, help="per throughput measurement")
+    ap.add_argument("--train-steps", type=int, default=6)
+    ap.add_argument("--epoch-windows", type=int, default=2465)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--json", dest="json_out")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    if ckpt_io.DEFAULT_ECHO.is_file():
+        echo = ckpt_io.load(ckpt_io.DEFAULT_ECHO).build()
+        echo_src = str(ckpt_io.DEFAULT_ECHO.name)
+    else:
+        echo = EchoModel(EchoConfig()).eval()
+        echo_src = "EchoConfig() (no shipped weights)"
+    ar = AutoregressiveBaseline(ARConfig()).eval()
+    models = {"echo": (echo, True), "autoregressive": (ar, False)}
+
+    rows: dict[str, dict] = {}
+    steps_per_epoch = -(-args.epoch_windows // args.batch_size)
+    for name, (m, text) in models.items():
+        lat = latency_ms(m, args.iters, text)
+        tp8 = throughput(m, 8, args.seconds, text)
+        tp32 = throughput(m, 32, args.seconds, text)
+        step = train_step_ms(m, args.train_steps, args.batch_size, text)
+        rows[name] = {
+            "params": count_parameters(m),
+            "latency_ms": lat,
+            "throughput_dyads_per_s": {"8": tp8, "32": tp32},
+            "train_step_ms": step,
+            "train_epoch_s": step * steps_per_epoch / 1000,
+        }
+    e, a = rows["echo"], rows["autoregressive"]
+    ratios = {
+        "latency_p50_ar_over_echo": a["latency_ms"]["p50"] / e["latency_ms"]["p50"],
+        "throughput32_echo_over_ar": e["throughput_dyads_per_s"]["32"] / a["throughput_dyads_per_s"]["32"],
+        "train_epoch_ar_over_echo": a["train_epoch_s"] / e["train_epoch_s"],
+    }
+    print(f"CPU {platform.processor() or platform.machine()}, torch {torch.__version__}, threads {args.threads}; "
+          f"ECHO weights: {echo_src}; epoch = {args.epoch_windows} windows / batch {args.batch_size}")
+    head = f"{'model':<15} {'params':>8} {'p50 ms':>8} {'p99 ms':>8} {'b8 dyad/s':>10} {'b32 dyad/s':>11} {'step ms':>8} {'epoch s':>8}"
+    print(head)
+    print("-" * len(head))
+    for name, r in rows.items():
+        print(f"{name:<15} {r['params']:>8} {r['latency_ms']['p50']:>8.2f} {r['latency_ms']['p99']:>8.2f} "
+              f"{r['throughput_dyads_per_s']['8']:>10.0f} {r['throughput_dyads_per_s']['32']:>11.0f} "
+              f"{r['train_step_ms']:>8.0f} {r['train_epoch_s']:>8.1f}")
+    print("ratios: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+    if args.json_out:
+        with open(args.json_out, "w") as f:
+            json.dump({"threads": args.threads, "echo_weights": echo_src, "epoch_windows": args.epoch_windows,
+                       "batch_size": args.batch_size, "models": rows, "ratios": ratios}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
