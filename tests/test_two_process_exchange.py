@@ -8,6 +8,7 @@ handshake (READY line, liveliness token appearing and disappearing), not by slee
 from __future__ import annotations
 
 import importlib.util
+import os
 import socket
 import subprocess
 import sys
@@ -69,9 +70,11 @@ def test_two_processes_exchange_skeleton_frames_bit_for_bit(tmp_path: Path):
     write_records(frames_file, [(key, encode(frame)) for key, frame in sent])
 
     cmd = [sys.executable, str(PEER)]
+    # The peers import this checkout's `protocol`, installed or not.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
     sub = subprocess.Popen(
         [*cmd, "sub", "--port", str(port), "--ns", ns, "--count", str(len(sent)), "--out", str(out_file)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     pub = None
     try:
@@ -79,7 +82,7 @@ def test_two_processes_exchange_skeleton_frames_bit_for_bit(tmp_path: Path):
         assert ready == "READY", f"subscriber did not start: {ready!r} {sub.stderr.read() if sub.poll() is not None else ''}"
         pub = subprocess.Popen(
             [*cmd, "pub", "--port", str(port), "--ns", ns, "--frames", str(frames_file)],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         sub_out, sub_err = sub.communicate(timeout=TIMEOUT_S)
         pub_out, pub_err = pub.communicate(timeout=TIMEOUT_S)
