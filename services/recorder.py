@@ -314,10 +314,11 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
     path = output_path(template, profile.namespace, name)
     svc = Service(name, profile)
     svc.start()
-    recorder = Recorder(path, profile.namespace, chunk_ms, compression, queue_size, stats=svc.stats,
-                        info={"profile": str(profile.path), "service": name})
+    recorder: Recorder | None = None
     live_sub = None
     try:
+        recorder = Recorder(path, profile.namespace, chunk_ms, compression, queue_size, stats=svc.stats,
+                            info={"profile": str(profile.path), "service": name})
         recorder.start()
         svc.subscribe_raw(keys.everything(profile.namespace), recorder.on_sample)
         live_sub = svc.session.liveliness().declare_subscriber(keys.all_health(profile.namespace),
@@ -332,7 +333,8 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
             except Exception:  # session may be gone already
                 pass
         svc.close()
-        recorder.close()
+        if recorder is not None:
+            recorder.close()
     return path
 
 

@@ -282,6 +282,10 @@ def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 
     from services.runtime import Service
 
     ns = options.namespace or profile.namespace
+    recorded = recorded_namespace(path)
+    if options.namespace is None and recorded is not None and recorded != profile.namespace:
+        log.warning("publishing under the recorded echo/%s/; this profile's services listen on echo/%s/ "
+                    "(pass --namespace %s to remap)", recorded, profile.namespace, profile.namespace)
     svc = Service("replay", dataclasses.replace(profile, namespace=ns))
     svc.start()
     stop = threading.Event()
