@@ -145,13 +145,17 @@ def run_case(scenes: int, duration_s: float, workdir: Path, chunk_ms: float) -> 
     tick, late = 0, 0
     while time.monotonic() - t_start < duration_s:
         cap = time.time_ns()
+        # Fresh values every tick (a slow random walk): repeated payloads would flatter compression.
+        joints = joints + rng.normal(scale=0.005, size=joints.shape).astype(np.float32)
+        fjoints = fjoints + rng.normal(scale=0.005, size=fjoints.shape).astype(np.float32)
         for s in range(scenes):
             for p in ("p0", "p1"):
                 key = keys.skeleton(ns, f"s{s}", p)
                 pubs[key].put(encode(SkeletonFrame(f"s{s}", p, "intergen22", joints, cap, tick)))
                 sent[key] += 1
             key = keys.forecast(ns, f"s{s}")
-            pubs[key].put(encode(Forecast(f"s{s}", ["p0", "p1"], 30.0, fjoints, "bench", cap, tick,
+            fj = fjoints + rng.normal(scale=0.001, size=fjoints.shape).astype(np.float32)  # per scene
+            pubs[key].put(encode(Forecast(f"s{s}", ["p0", "p1"], 30.0, fj, "bench", cap, tick,
                                           published_time_ns=time.time_ns())))
             sent[key] += 1
         tick += 1

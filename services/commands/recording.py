@@ -19,10 +19,13 @@ DEFAULT_PROFILE = "deploy/demo.yaml"
 def _profile(path: Optional[str], overrides: list[str]):
     from services.profile import ProfileError, load_profile
 
-    chosen = path or DEFAULT_PROFILE
-    if path is None and not Path(chosen).is_file():
-        raise typer.BadParameter(f"no --profile given and {DEFAULT_PROFILE} not found: name the profile whose "
-                                 "zenoh section reaches your network", param_hint="--profile")
+    chosen = path
+    if chosen is None:
+        repo_default = Path(__file__).resolve().parents[2] / DEFAULT_PROFILE
+        chosen = DEFAULT_PROFILE if Path(DEFAULT_PROFILE).is_file() else str(repo_default)
+        if not Path(chosen).is_file():
+            raise typer.BadParameter(f"no --profile given and {DEFAULT_PROFILE} not found: name the profile whose "
+                                     "zenoh section reaches your network", param_hint="--profile")
     try:
         return load_profile(chosen, overrides)
     except ProfileError as exc:
@@ -39,7 +42,7 @@ def register(app: typer.Typer) -> None:
                                          "command, stats) or key globs ('scene/s0/**'); repeat or comma-separate. "
                                          "Default: every stream but stats."),
         namespace: Optional[str] = typer.Option(None, "--namespace", help="Publish under echo/NS/ instead of the "
-                                                "profile's namespace."),
+                                                "recorded namespace (remaps the echo/<ns>/ prefix)."),
         profile: Optional[str] = typer.Option(None, "--profile", help=f"Deploy profile (default {DEFAULT_PROFILE})."),
         set_: list[str] = typer.Option([], "--set", help="Profile override KEY=VALUE."),
         restamp: bool = typer.Option(False, "--restamp", help="Shift every time stamp in the payloads to now."),
