@@ -10,7 +10,7 @@ Shape (see deploy/demo.yaml)::
     namespace: demo
     zenoh: {mode: peer, router: "tcp/127.0.0.1:7447", listen: ["tcp/127.0.0.1:0"], multicast: false}
     scenes: [{id: s0, persons: [p0, p1]}]      # or `scene: {...}` or `scenes: {count: 32, persons: [...]}`
-    robot: {name: tiago_dual, stands_in_for: p1, urdf: null}
+    robot: {name: tiago_dual, stands_in_for: p1, scene: s0, urdf: null}
     services:
       router:   {}
       ingest:   {source: "synthetic?seed=0", rate_hz: 30}
@@ -83,6 +83,7 @@ class RobotSection:
     name: str
     stands_in_for: str
     urdf: str | None = None
+    scene: str = ""  # the scene the robot is in; default: the first scene that has the person
 
 
 @dataclass
@@ -112,6 +113,9 @@ class ForecastConfig(ServiceConfig):
     device: str = "cpu"
     scenes: Any = "all"  # "all" | [ids] | "shard k/n"
     max_batch: int = 256
+    threads: int = 1  # torch threads: every stage shares the host's cores
+    stale_after_ms: float = 1000.0  # a person without frames this long is out of the scene
+    grace_ms: float = 50.0  # how long a due scene waits for the other person's frame
 
 
 @dataclass
@@ -405,19 +409,29 @@ def _robot(path: Path, value: Any, scenes: list[Scene]) -> RobotSection | None:
     if value is None:
         return None
     r = _expect(path, "robot", value, dict, "a mapping {name, stands_in_for, urdf}")
-    _no_unknown(path, "robot", r, ["name", "stands_in_for", "urdf"])
+    _no_unknown(path, "robot", r, ["name", "stands_in_for", "urdf", "scene"])
     if "name" not in r:
         raise ProfileError(path, "robot.name", "a robot name, e.g. tiago_dual or jvrc1 (required)")
     name = _name(path, "robot.name", r["name"])
     if "stands_in_for" not in r:
         raise ProfileError(path, "robot.stands_in_for", "the person id the robot replaces (required)")
     person = _name(path, "robot.stands_in_for", r["stands_in_for"])
-    if not any(person in s.persons for s in scenes):
-        raise ProfileError(path, "robot.stands_in_for", f"a person of some scene, got {person!r}")
+    if r.get("scene") is not None:
+        scene_id = _name(path, "robot.scene", r["scene"])
+        match = [s for s in scenes if s.id == scene_id]
+        if not match:
+            raise ProfileError(path, "robot.scene", f"a scene id of this profile ({[s.id for s in scenes][:8]}), got {scene_id!r}")
+        if person not in match[0].persons:
+            raise ProfileError(path, "robot.stands_in_for", f"a person of scene {scene_id} ({match[0].persons}), got {person!r}")
+    else:
+        match = [s for s in scenes if person in s.persons]
+        if not match:
+            raise ProfileError(path, "robot.stands_in_for", f"a person of some scene, got {person!r}")
+        scene_id = match[0].id
     urdf = r.get("urdf")
     if urdf is not None:
         _expect(path, "robot.urdf", urdf, str, "a path to a URDF or null")
-    return RobotSection(name, person, urdf)
+    return RobotSection(name, person, urdf, scene_id)
 
 
 def _services(path: Path, s: dict) -> dict[str, ServiceConfig]:
@@ -441,8 +455,12 @@ def _services(path: Path, s: dict) -> dict[str, ServiceConfig]:
         for k in ("rate_hz", "stale_after_ms", "chunk_ms", "interval_s"):
             if hasattr(cfg, k) and getattr(cfg, k) <= 0:
                 raise ProfileError(path, f"{key}.{k}", f"a positive number, got {getattr(cfg, k)}")
-        if isinstance(cfg, ForecastConfig) and cfg.max_batch < 1:
-            raise ProfileError(path, f"{key}.max_batch", f"an int >= 1, got {cfg.max_batch}")
+        if isinstance(cfg, ForecastConfig):
+            for k in ("max_batch", "threads"):
+                if getattr(cfg, k) < 1:
+                    raise ProfileError(path, f"{key}.{k}", f"an int >= 1, got {getattr(cfg, k)}")
+            if cfg.grace_ms < 0:
+                raise ProfileError(path, f"{key}.grace_ms", f"a number >= 0, got {cfg.grace_ms}")
         out[str(name)] = cfg
     if list(k.kind for k in out.values()).count("router") > 1:
         raise ProfileError(path, "services", "at most one router service")

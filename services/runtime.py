@@ -34,6 +34,8 @@ from protocol.errors import ProtocolError
 from services.profile import Profile, ZenohSection
 
 LATENCY_WINDOW = 2048  # samples kept per latency series (≈ 1 min at 30 Hz)
+DRAIN_BUDGET_S = 0.005  # longest run of handlers before after-drain hooks and timers get a turn
+PARENT_ENV = "ECHO_HRI_PARENT_PID"  # set by the launcher: a child stops when its launcher is gone
 
 
 # ----------------------------------------------------------------------------- zenoh config
@@ -194,6 +196,7 @@ class Service:
         self._token: Any = None
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
+        self._pub_lock = threading.Lock()
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
         self._tick = itertools.count()
@@ -202,6 +205,9 @@ class Service:
         self._rejected_logged: set[tuple[str, str]] = set()
         self._closed = False
         self._old_handlers: dict[int, Any] = {}
+        self._after_drain: list[Callable[[], None]] = []
+        parent = os.environ.get(PARENT_ENV)
+        self._parent_pid = int(parent) if parent and parent.isdigit() else None
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -213,8 +219,9 @@ class Service:
         self.close()
 
     def start(self) -> "Service":
-        role = "router" if self.profile.services.get(self.name, None) is not None and \
-            self.profile.services[self.name].kind == "router" else "service"
+        entry = self.profile.services.get(self.name)
+        kind = entry.kind if entry is not None else self.name
+        role = "router" if kind == "router" else "service"
         self.session = open_session(self.profile.zenoh, role)
         self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
         if self._install_signals and threading.current_thread() is threading.main_thread():
@@ -262,7 +269,10 @@ class Service:
     def publisher(self, key: str) -> Any:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = self.session.declare_publisher(key)
+            with self._pub_lock:  # publish may come from zenoh callback threads too
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self._pubs[key] = self.session.declare_publisher(key)
         return pub
 
     def publish(self, key: str, msg: Any) -> None:
@@ -352,15 +362,30 @@ class Service:
                 continue
             self._drain(item)
 
+    def after_drain(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the loop thread after each burst of handled messages.
+
+        Why: a stage that batches (forecast) or coalesces (retarget keeps only the newest
+        forecast) handles the messages that arrived together first, then acts once.
+        """
+        self._after_drain.append(fn)
+
     def _drain(self, item: Any) -> None:
+        deadline = time.monotonic() + DRAIN_BUDGET_S
+        handled = 0
         while item is not None:
             handler, msg = item
             self._call(handler, msg)
+            handled += 1
+            if time.monotonic() >= deadline:  # a flood must not starve timers and batches
+                break
             try:
                 item = self._queue.get_nowait()
             except queue.Empty:
-                return
-        # None = wake-up for stop; fall through
+                break
+        if handled:
+            for fn in self._after_drain:
+                self._call(fn)
 
     def _call(self, fn: Callable, *args: Any) -> None:
         try:
@@ -376,6 +401,10 @@ class Service:
         pub = self.session.declare_publisher(key)
         try:
             while not self._stop.wait(self._stats_period):
+                if self._parent_pid is not None and os.getppid() != self._parent_pid:
+                    self.log.warning("launcher (pid %d) is gone: stopping", self._parent_pid)
+                    self.stop()
+                    break
                 try:
                     pub.put(encode(self.stats.snapshot()))
                 except Exception:

@@ -1,0 +1,19 @@
+# The demo: everything on one host, synthetic two-person scene, TIAGo++ in the role of p1.
+# `echo-hri demo` (= `echo-hri launch deploy/demo.yaml --summary --duration 20`).
+namespace: demo
+zenoh:
+  mode: peer                        # every service a peer; they meet at the router, then link directly
+  router: tcp/127.0.0.1:7447        # `echo-hri run router` listens here (multicast scouting is off)
+  listen: [tcp/127.0.0.1:0]         # where a peer accepts direct links (any free port)
+  multicast: false
+scenes:
+  - {id: s0, persons: [p0, p1]}
+robot: {name: tiago_dual, stands_in_for: p1}   # URDF: ../shared/robots, else example-robot-data
+services:
+  router:   {}
+  ingest:   {source: "synthetic?n=24&seed=7&duration=6", rate_hz: 30}
+  forecast: {checkpoint: default, device: cpu}
+  retarget: {checkpoint: default}
+  smooth:   {rate_hz: 200, stale_after_ms: 300}
+  recorder: {out: "recordings/{namespace}-{time}.mcap", chunk_ms: 100}
+hosts: {}

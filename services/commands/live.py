@@ -1,0 +1,126 @@
+"""``echo-hri run | launch | demo | intent``: the live system from the command line."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+log = logging.getLogger("echo.cli")
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEMO_PROFILE = REPO_ROOT / "deploy" / "demo.yaml"
+
+# kind -> module exposing run(profile, name, duration_s=None)
+SERVICE_MODULES = {
+    "router": "services.router",
+    "ingest": "services.ingest",
+    "forecast": "services.forecast",
+    "retarget": "services.retarget",
+    "smooth": "services.smooth",
+    "recorder": "services.recorder",
+}
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _load(profile: Path, overrides: list[str]):
+    from services.profile import ProfileError, load_profile
+
+    try:
+        return load_profile(profile, overrides)
+    except ProfileError as exc:
+        _fail(str(exc))
+
+
+def run_service(service: str, profile_path: Path, overrides: list[str], duration: float | None) -> None:
+    """Resolve a profile entry to its kind's module and run it in this process."""
+    from services.runtime import configure_logging
+
+    configure_logging(service)
+    profile = _load(profile_path, overrides)
+    if service not in profile.services:
+        if service == "router" and profile.zenoh.router:
+            kind = "router"  # a router needs no options: its endpoint is zenoh.router
+        else:
+            _fail(f"{profile_path}: services.{service}: no such service (profile has {sorted(profile.services)})")
+    else:
+        kind = profile.services[service].kind
+    if kind == "monitor":
+        from services import monitor
+
+        monitor.run(profile, duration_s=duration, live=False)
+        return
+    module_name = SERVICE_MODULES.get(kind)
+    try:
+        module = importlib.import_module(module_name) if module_name else None
+    except ModuleNotFoundError as exc:
+        if exc.name != module_name:
+            raise
+        module = None
+    if module is None:
+        _fail(f"service kind {kind!r} is not available in this installation ({module_name} missing)")
+    module.run(profile, service, duration)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("run")
+    def run_cmd(
+        service: str = typer.Argument(..., help="Service entry of the profile (router, ingest, forecast, ...)."),
+        profile: Path = typer.Option(..., "--profile", "-p", help="Deploy profile YAML."),
+        set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value (YAML-typed)."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Stop after S seconds."),
+    ) -> None:
+        """Run one service of a profile in this process (what the launcher starts)."""
+        run_service(service, profile, set_, duration)
+
+    @app.command("launch")
+    def launch_cmd(
+        profile: Path = typer.Argument(..., help="Deploy profile YAML, e.g. deploy/demo.yaml."),
+        set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value (YAML-typed)."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Stop everything after S seconds."),
+        host: Optional[str] = typer.Option(None, "--host", help="Start only the services `hosts.<HOST>` lists."),
+        summary: bool = typer.Option(False, "--summary", help="End with stage latencies and forecast accuracy."),
+    ) -> None:
+        """Start every service of a profile as its own process; restart crashes; stop on Ctrl-C."""
+        from services.launch import run_with_summary
+
+        _load(profile, set_)  # a bad profile fails here with file/key/expectation
+        run_with_summary(profile, set_, duration, host, summary=summary)
+
+    @app.command("demo")
+    def demo_cmd(
+        duration: float = typer.Option(20.0, "--duration", help="Seconds to run."),
+        set_: list[str] = typer.Option([], "--set", help="Override a key of deploy/demo.yaml."),
+    ) -> None:
+        """Synthetic two-person scene → forecast → retarget TIAGo++ → smooth, recorded; then a summary."""
+        from services.launch import run_with_summary
+
+        if not DEMO_PROFILE.is_file():
+            _fail(f"{DEMO_PROFILE}: the demo profile is missing from this installation")
+        _load(DEMO_PROFILE, set_)
+        run_with_summary(DEMO_PROFILE, set_, duration, None, summary=True)
+
+    @app.command("intent")
+    def intent_cmd(
+        text: str = typer.Argument(..., help='What the people are about to do, e.g. "shake hands" ("" clears).'),
+        scene: Optional[str] = typer.Option(None, "--scene", help="Scene id (default: the profile's first)."),
+        profile: Path = typer.Option(DEMO_PROFILE, "--profile", "-p", help="Deploy profile YAML."),
+        set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value."),
+        wait: float = typer.Option(2.0, "--wait", help="Seconds to wait for a subscriber (a forecast worker)."),
+    ) -> None:
+        """Publish a text intent for a scene; the forecaster conditions every following forecast on it."""
+        from services.launch import publish_intent
+
+        prof = _load(profile, set_)
+        scene_id = scene or prof.scenes[0].id
+        if scene_id not in prof.scene_ids():
+            _fail(f"--scene {scene_id!r}: not a scene of {profile} ({prof.scene_ids()[:8]})")
+        matched = publish_intent(prof, scene_id, text, wait)
+        typer.echo(f"intent {text!r} → scene {scene_id}" + ("" if matched else " (no forecast worker was listening)"))

@@ -1,0 +1,368 @@
+"""``echo-hri launch PROFILE``: every service of a profile as its own process, supervised.
+
+* start order: the router first (its endpoint must accept connections before peers arrive),
+  then the services in profile order;
+* each child is ``echo-hri run <name> --profile P [--set ...]`` in its own process group, its
+  output prefixed with ``[name]`` on our stdout;
+* a child that exits while we are not stopping is restarted after a backoff (``0.2 s``, doubling
+  to ``5 s``; back to 0.2 s once it has stayed up ``10 s``);
+* health comes from the liveliness tokens ``echo/<ns>/health/<service>``: changes are logged and
+  ``Launcher.health()`` says which services are alive now;
+* SIGINT/SIGTERM or ``duration_s`` → SIGTERM to every child (router last), SIGKILL after a grace.
+
+Children get ``ECHO_HRI_PARENT_PID`` so they stop by themselves if the launcher is killed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+from services.profile import Profile, load_profile
+
+log = logging.getLogger("echo.launch")
+
+BACKOFF_START_S = 0.2
+BACKOFF_MAX_S = 5.0
+STABLE_AFTER_S = 10.0
+STOP_GRACE_S = 8.0
+
+
+@dataclass
+class Child:
+    name: str
+    kind: str
+    args: list[str]
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    backoff_s: float = BACKOFF_START_S
+    restart_at: float | None = None
+    exits: list[int] = field(default_factory=list)
+    reader: threading.Thread | None = None
+
+
+def child_command(name: str, profile_path: Path, overrides: list[str]) -> list[str]:
+    cmd = [sys.executable, "-c", "from services.cli import main; main()", "run", name, "--profile", str(profile_path)]
+    for o in overrides:
+        cmd += ["--set", o]
+    return cmd
+
+
+def _wait_tcp(endpoint: str, timeout_s: float) -> bool:
+    """True once ``tcp/host:port`` accepts a connection (the router is listening)."""
+    if not endpoint.startswith("tcp/"):
+        return True
+    host, _, port = endpoint[4:].rpartition(":")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Launcher:
+    def __init__(self, profile_path: str | Path, overrides: list[str] | None = None, host: str | None = None,
+                 out: TextIO | None = None, extra_overrides: dict[str, list[str]] | None = None) -> None:
+        self.profile_path = Path(profile_path)
+        self.overrides = list(overrides or [])
+        self.profile: Profile = load_profile(self.profile_path, self.overrides)
+        self.out = out or sys.stdout
+        self._out_lock = threading.Lock()
+        names = self.profile.services_for_host(host)
+        extra = extra_overrides or {}
+        ordered = sorted(names, key=lambda n: 0 if self.profile.services[n].kind == "router" else 1)
+        self.children = [Child(n, self.profile.services[n].kind,
+                               child_command(n, self.profile_path, self.overrides + extra.get(n, [])))
+                         for n in ordered]
+        self._stop = threading.Event()
+        self._alive: dict[str, bool] = {}
+        self._health_lock = threading.Lock()
+        self._session: Any = None
+        self._live_sub: Any = None
+        self.on_health: list[Callable[[str, bool], None]] = []
+        self.on_session: list[Callable[[Any], None]] = []  # called with the launcher's zenoh session
+
+    # -- children --------------------------------------------------------------------------
+
+    def _spawn(self, child: Child) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", ECHO_HRI_PARENT_PID=str(os.getpid()))
+        child.proc = subprocess.Popen(child.args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                      start_new_session=True)
+        child.started_at = time.monotonic()
+        child.restart_at = None
+        child.reader = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True,
+                                        name=f"log-{child.name}")
+        child.reader.start()
+        log.info("started %s (pid %d)%s", child.name, child.proc.pid,
+                 f", restart #{child.restarts}" if child.restarts else "")
+
+    def _pump(self, child: Child, proc: subprocess.Popen) -> None:
+        width = max(len(c.name) for c in self.children)
+        assert proc.stdout is not None
+        for raw in proc.stdout:
+            line = raw.decode(errors="replace").rstrip("\n")
+            with self._out_lock:
+                self.out.write(f"[{child.name:<{width}}] {line}\n")
+                self.out.flush()
+
+    def start(self) -> None:
+        self._open_health()
+        for child in self.children:
+            self._spawn(child)
+            if child.kind == "router" and self.profile.zenoh.router:
+                if not _wait_tcp(self.profile.zenoh.router, 15.0):
+                    log.warning("router endpoint %s not accepting connections yet", self.profile.zenoh.router)
+
+    def supervise_once(self) -> None:
+        """Reap crashed children and restart those whose backoff has passed."""
+        now = time.monotonic()
+        for child in self.children:
+            if child.proc is not None and child.proc.poll() is not None and child.restart_at is None:
+                code = child.proc.returncode
+                child.exits.append(code)
+                if now - child.started_at >= STABLE_AFTER_S:
+                    child.backoff_s = BACKOFF_START_S
+                child.restart_at = now + child.backoff_s
+                log.warning("%s exited with %s after %.1f s; restarting in %.1f s", child.name, code,
+                            now - child.started_at, child.backoff_s)
+                child.backoff_s = min(child.backoff_s * 2, BACKOFF_MAX_S)
+            if child.restart_at is not None and now >= child.restart_at and not self._stop.is_set():
+                child.restarts += 1
+                self._spawn(child)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Supervise until a signal, ``stop()`` or ``duration_s``; then stop everything."""
+        old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, lambda s, f: self._on_signal(s))
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        try:
+            self.start()
+            while not self._stop.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    log.info("duration %.1f s reached", duration_s)
+                    break
+                self.supervise_once()
+                self._stop.wait(0.05)
+        finally:
+            self.shutdown()
+            for sig, h in old.items():
+                signal.signal(sig, h)
+
+    def _on_signal(self, signum: int) -> None:
+        log.info("signal %s: stopping all services", signal.Signals(signum).name)
+        self._stop.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        procs = [c for c in reversed(self.children) if c.proc is not None and c.proc.poll() is None]
+        routers = [c for c in procs if c.kind == "router"]
+        others = [c for c in procs if c.kind != "router"]
+        for group in (others, routers):  # the router last, so the others can say goodbye
+            for c in group:
+                try:
+                    os.kill(c.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + STOP_GRACE_S
+            for c in group:
+                try:
+                    c.proc.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop in %.0f s: killing", c.name, STOP_GRACE_S)
+                    c.proc.kill()
+                    c.proc.wait(5)
+        for c in self.children:
+            if c.reader is not None:
+                c.reader.join(timeout=2.0)
+        self._close_health()
+        log.info("all services stopped (%s)", ", ".join(f"{c.name}: {c.restarts} restart(s)" for c in self.children))
+
+    # -- health ----------------------------------------------------------------------------
+
+    def _open_health(self) -> None:
+        import zenoh
+
+        from protocol import keys
+        from services.runtime import open_session
+
+        self._session = open_session(self.profile.zenoh)
+
+        def on_token(sample: Any) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with self._health_lock:
+                changed = self._alive.get(name) != alive
+                self._alive[name] = alive
+            if changed:
+                log.info("health: %s %s", name, "up" if alive else "DOWN")
+                for fn in self.on_health:
+                    fn(name, alive)
+
+        self._live_sub = self._session.liveliness().declare_subscriber(
+            keys.all_health(self.profile.namespace), on_token, history=True)
+        for fn in self.on_session:
+            fn(self._session)
+
+    def _close_health(self) -> None:
+        for fn in (getattr(self._live_sub, "undeclare", None), getattr(self._session, "close", None)):
+            if fn is not None:
+                try:
+                    fn()
+                except Exception:  # session may already be gone
+                    pass
+        self._live_sub = self._session = None
+
+    def health(self) -> dict[str, bool]:
+        """Service name → alive, from the liveliness tokens seen so far."""
+        with self._health_lock:
+            return dict(self._alive)
+
+    @property
+    def session(self) -> Any:
+        return self._session
+
+
+def launch(profile_path: str | Path, overrides: list[str] | None = None, duration_s: float | None = None,
+           host: str | None = None) -> Launcher:
+    launcher = Launcher(profile_path, overrides, host)
+    launcher.run(duration_s)
+    return launcher
+
+
+# ----------------------------------------------------------------------------- demo summary
+
+
+def watch_streams(session: Any, state: Any) -> list[Any]:
+    """Feed a ``services.monitor.MonitorState`` from the streams of its namespace."""
+    from protocol import keys
+
+    ns = state.namespace
+
+    def on_sample(sample: Any) -> None:
+        state.on_message(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+
+    root = keys.namespace_root(ns)
+    return [session.declare_subscriber(k, on_sample) for k in
+            (keys.all_skeletons(ns), keys.all_forecasts(ns), f"{root}/robot/*/target", f"{root}/robot/*/command",
+             keys.all_stats(ns))]
+
+
+def run_with_summary(profile_path: str | Path, overrides: list[str] | None, duration_s: float | None,
+                     host: str | None = None, summary: bool = True, out: TextIO | None = None) -> dict[str, Any]:
+    """Launch; with ``summary``, measure stage latencies on the live streams and score the
+    recording's forecasts at the end (``echo_model.data.recording.evaluate_recording``)."""
+    out = out or sys.stdout
+    profile = load_profile(profile_path, overrides)
+    extra: dict[str, list[str]] = {}
+    recording: Path | None = None
+    names = profile.services_for_host(host)
+    rec_names = [n for n in names if profile.services[n].kind == "recorder"]
+    if summary and rec_names:
+        from services.recorder import output_path
+
+        name = rec_names[0]
+        recording = output_path(profile.services[name].out, profile.namespace, name).resolve()
+        recording.parent.mkdir(parents=True, exist_ok=True)
+        extra[name] = [f"services.{name}.out='{recording}'"]
+    launcher = Launcher(profile_path, overrides, host, out=out, extra_overrides=extra)
+    state = None
+    subs: list[Any] = []
+    if summary:
+        from services.monitor import MonitorState
+
+        state = MonitorState(profile.namespace)
+        launcher.on_session.append(lambda session: subs.extend(watch_streams(session, state)))
+    launcher.run(duration_s)
+    if not summary:
+        return {}
+    report: dict[str, Any] = {"latency_ms": {}, "streams": {}, "restarts": {c.name: c.restarts for c in launcher.children}}
+    if state is not None:
+        snap = state.snapshot()
+        report["latency_ms"], report["streams"] = snap["latency_ms"], snap["streams"]
+    report["recording"] = str(recording) if recording else None
+    report["accuracy"] = _accuracy(recording)
+    out.write(format_summary(report) + "\n")
+    out.flush()
+    return report
+
+
+def _accuracy(recording: Path | None) -> dict[str, Any] | str:
+    if recording is None:
+        return "no recorder in this profile: accuracy not measured"
+    if not recording.is_file():
+        return f"recording {recording} was not written: accuracy not measured"
+    try:
+        from echo_model.data.recording import evaluate_recording
+    except ImportError as exc:
+        return f"echo_model.data.recording.evaluate_recording unavailable ({exc}): accuracy not measured"
+    try:
+        return evaluate_recording(recording)
+    except Exception as exc:  # a short run may have no full horizon to score: say so
+        return f"accuracy not measured: {exc}"
+
+
+def format_summary(report: dict[str, Any]) -> str:
+    def ms(v: Any) -> str:
+        return "-" if v is None else f"{v:8.2f}"
+
+    lines = ["", "== summary ==", f"{'stage':<22} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'count':>7}"]
+    for stage, s in report.get("latency_ms", {}).items():
+        lines.append(f"{stage:<22} {ms(s.get('p50'))} {ms(s.get('p99'))} {ms(s.get('max'))} {s.get('count', 0):>7}")
+    kinds: dict[str, int] = {}
+    for st in report.get("streams", {}).values():
+        kinds[st["kind"]] = kinds.get(st["kind"], 0) + st["count"]
+    lines.append("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
+    restarts = {k: v for k, v in report.get("restarts", {}).items() if v}
+    lines.append("restarts: " + (", ".join(f"{k} {v}" for k, v in restarts.items()) if restarts else "none"))
+    if report.get("recording"):
+        lines.append(f"recording: {report['recording']}")
+    acc = report.get("accuracy")
+    if isinstance(acc, dict):
+        lines.append(f"forecast accuracy on this run ({acc['windows']} forecasts scored, {acc['skipped']} skipped), "
+                     f"JPE mm at {', '.join(f'{h:g}s' for h in acc['horizons_s'])}:")
+        for method, errs in acc["methods"].items():
+            lines.append(f"  {method:<18} " + " ".join("-" if v is None else f"{v:7.1f}" for v in errs["JPE"]))
+    elif acc:
+        lines.append(str(acc))
+    return "\n".join(lines)
+
+
+def publish_intent(profile: Profile, scene: str, text: str, wait_s: float = 2.0, source: str = "cli") -> bool:
+    """Publish one Intent; waits up to ``wait_s`` for a subscriber so it is not lost. Returns
+    whether one was there."""
+    from protocol import keys
+    from protocol.codec import encode
+    from protocol.messages import Intent
+    from services.runtime import open_session
+
+    session = open_session(profile.zenoh)
+    try:
+        pub = session.declare_publisher(keys.intent(profile.namespace, scene))
+        deadline = time.monotonic() + wait_s
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
+        matched = bool(pub.matching_status.matching)
+        pub.put(encode(Intent(scene=scene, text=text, issued_time_ns=time.time_ns(), source=source)))
+        time.sleep(0.1)  # let the sample leave before the session closes
+        pub.undeclare()
+        return matched
+    finally:
+        session.close()

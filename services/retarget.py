@@ -1,0 +1,98 @@
+"""``echo-hri run retarget``: the forecast of the person the robot stands in for → JointTarget.
+
+The whole horizon of that person goes through the shared latent space
+(``echo_model.retarget.Retargeter``) in one call, giving a joint trajectory the smoother can
+sample at "now + latency". Frame k of the horizon is the pose ``(k+1)/fps`` after the newest
+observed frame, so ``start_time_ns = input_capture_time_ns + 1/fps``. When forecasts arrive
+faster than they are retargeted only the newest one is used (older ones are counted as
+``coalesced``): the robot must follow the latest prediction, not a backlog.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+
+from services.profile import Profile, RetargetConfig
+
+log = logging.getLogger("echo.retarget")
+
+
+def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
+    from echo_model.retarget import Retargeter
+
+    robot = profile.robot
+    checkpoint = None if cfg.checkpoint in ("", "default") else cfg.checkpoint
+    return Retargeter.load(checkpoint, robot=robot.name, robot_path=robot.urdf)
+
+
+def make_target(retargeter: Any, forecast: Any, robot: str, person: str) -> Any | None:
+    """JointTarget for ``person`` of ``forecast`` (None when the person is not in it)."""
+    from protocol.messages import JointTarget
+
+    if person not in forecast.persons:
+        return None
+    t0 = time.perf_counter()
+    poses = forecast.joints[forecast.persons.index(person)]  # (H, 22, 3)
+    res = retargeter.retarget(poses)
+    ms = (time.perf_counter() - t0) * 1e3
+    timings = dict(forecast.timings_ms)
+    timings["retarget"] = ms
+    return JointTarget(robot=robot, scene=forecast.scene, person=person, joint_names=list(retargeter.joint_names),
+                       fps=forecast.fps, positions=np.asarray(res.positions, np.float32),
+                       start_time_ns=forecast.input_capture_time_ns + int(round(1e9 / forecast.fps)),
+                       input_capture_time_ns=forecast.input_capture_time_ns, clamped=int(res.clamped),
+                       timings_ms=timings)
+
+
+def run(profile: Profile, name: str = "retarget", duration_s: float | None = None) -> None:
+    import torch
+
+    from protocol import keys
+    from services.runtime import Service
+
+    cfg = profile.service(name)
+    if not isinstance(cfg, RetargetConfig):
+        raise ValueError(f"{profile.path}: services.{name}: not a retarget service (kind {cfg.kind})")
+    if profile.robot is None:
+        raise ValueError(f"{profile.path}: robot: the retarget service needs a robot section")
+    torch.set_num_threads(1)
+    robot = profile.robot
+    retargeter = load_retargeter(cfg, profile)  # before the session: a bad checkpoint fails fast
+    svc = Service(name, profile)
+    svc.start()
+    svc.log.info("robot %s (%d joints) stands in for %s in scene %s", robot.name, len(retargeter.joint_names),
+                 robot.stands_in_for, robot.scene)
+    latest: list[Any] = []
+    target_key = keys.robot_target(svc.ns, robot.name)
+
+    def on_forecast(forecast: Any) -> None:
+        if latest:
+            svc.stats.count("coalesced")
+            latest[0] = forecast
+        else:
+            latest.append(forecast)
+
+    def flush() -> None:
+        if not latest:
+            return
+        forecast = latest.pop()
+        target = make_target(retargeter, forecast, robot.name, robot.stands_in_for)
+        if target is None:
+            svc.stats.count("skipped.person_absent")
+            return
+        svc.publish(target_key, target)
+        svc.stats.latency("capture_to_target", (time.time_ns() - target.input_capture_time_ns) / 1e6)
+        svc.stats.latency("retarget", target.timings_ms["retarget"])
+        if target.clamped:
+            svc.stats.count("clamped", target.clamped)
+
+    svc.subscribe(keys.forecast(svc.ns, robot.scene), on_forecast)
+    svc.after_drain(flush)
+    try:
+        svc.run(duration_s)
+    finally:
+        svc.close()
