@@ -78,19 +78,27 @@ def skeleton(img: np.ndarray, cam: Camera, joints: np.ndarray, valid: np.ndarray
 def polyline(img: np.ndarray, cam: Camera, points: np.ndarray, colour: Colour, thickness: int = 1,
              fade_to: float | None = None) -> None:
     """A 3D polyline; with `fade_to`, its colour fades from full to `fade_to` along its length."""
+    uv, ok = cam.project(points)  # one projection for the whole line
     n = len(points)
+    if n < 2:
+        return
+    alphas = np.ones(n - 1) if fade_to is None else 1.0 - (1.0 - fade_to) * np.arange(n - 1) / max(n - 2, 1)
+    c, b = np.array(colour, dtype=np.float64), np.array(BACKGROUND, dtype=np.float64)
+    colours = np.rint(b + (c - b) * alphas[:, None]).astype(int).tolist()
+    pix = np.rint(uv).astype(int).tolist()
     for i in range(n - 1):
-        a = 1.0 if fade_to is None else 1.0 - (1.0 - fade_to) * (i / max(n - 2, 1))
-        segments(img, cam, points[i:i + 2], [(0, 1)], fade(colour, a), thickness)
+        if ok[i] and ok[i + 1] and _on_canvas(uv[i], cam) and _on_canvas(uv[i + 1], cam):
+            cv2.line(img, tuple(pix[i]), tuple(pix[i + 1]), tuple(colours[i]), thickness, cv2.LINE_AA)
 
 
 def floor_grid(img: np.ndarray, cam: Camera, centre: np.ndarray, half: float, step: float = 0.5) -> None:
     cx, cz = float(centre[0]), float(centre[2])
     n = int(np.ceil(half / step))
     ticks = np.arange(-n, n + 1) * step
+    ends = []
     for t in ticks:
-        segments(img, cam, np.array([[cx + t, 0, cz - n * step], [cx + t, 0, cz + n * step]]), [(0, 1)], FLOOR, 1)
-        segments(img, cam, np.array([[cx - n * step, 0, cz + t], [cx + n * step, 0, cz + t]]), [(0, 1)], FLOOR, 1)
+        ends += [[cx + t, 0, cz - n * step], [cx + t, 0, cz + n * step], [cx - n * step, 0, cz + t], [cx + n * step, 0, cz + t]]
+    segments(img, cam, np.array(ends), [(i, i + 1) for i in range(0, len(ends), 2)], FLOOR, 1)
 
 
 def text_lines(img: np.ndarray, lines: list[str], origin: tuple[int, int] = (10, 22), scale: float = 0.55,

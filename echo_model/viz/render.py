@@ -112,6 +112,7 @@ class Renderer:
         frame_pts = pts if self.robot_fig is None else np.concatenate([pts, pts + [0, 0.7, 0]])
         self.cam = Camera.framing(frame_pts, opts.width, opts.height, opts.azimuth_deg, opts.elevation_deg)
         self.forecasts_shown: set[int] = set()
+        self._base: np.ndarray | None = None
 
     def frame_times(self, fps: float) -> np.ndarray:
         n = int(np.floor((self.t1 - self.t0) * fps / 1e9 + 1e-6)) + 1
@@ -130,9 +131,11 @@ class Renderer:
 
     def draw(self, t: int, index: int, total: int) -> np.ndarray:
         opts, st, cam = self.opts, self.scene, self.cam
-        img = np.empty((opts.height, opts.width, 3), dtype=np.uint8)
-        img[:] = draw.BACKGROUND
-        draw.floor_grid(img, cam, self.floor_centre, self.floor_half)
+        if self._base is None:  # background and floor do not move: draw them once
+            self._base = np.empty((opts.height, opts.width, 3), dtype=np.uint8)
+            self._base[:] = draw.BACKGROUND
+            draw.floor_grid(self._base, cam, self.floor_centre, self.floor_half)
+        img = self._base.copy()
         stale_ns = int(opts.stale_s * 1e9)
 
         observed: dict[str, np.ndarray] = {}
