@@ -173,12 +173,18 @@ class RecordingWriter:
         return cid
 
     def write(self, channel_id: int, data: bytes, log_time_ns: int, publish_time_ns: int,
-              sequence: int = 0) -> None:
+              sequence: int = 0, received_monotonic_ns: int | None = None) -> None:
+        """Add one message to the open chunk.
+
+        ``received_monotonic_ns``: when the message entered the process (``time.monotonic_ns()``),
+        so time spent in a queue counts against the flush deadline; default now.
+        """
         self._writer.add_message(channel_id, int(log_time_ns), bytes(data), int(publish_time_ns),
                                  int(sequence) & 0xFFFFFFFF)
         self.messages += 1
-        if self._oldest_unflushed_ns is None:
-            self._oldest_unflushed_ns = time.monotonic_ns()
+        arrived = time.monotonic_ns() if received_monotonic_ns is None else int(received_monotonic_ns)
+        if self._oldest_unflushed_ns is None or arrived < self._oldest_unflushed_ns:
+            self._oldest_unflushed_ns = arrived
 
     def seconds_until_flush(self) -> float | None:
         """How long the caller may wait before :meth:`maybe_flush` must run (None: nothing pending)."""

@@ -233,9 +233,7 @@ def run(profile: Any, duration_s: float | None = None, json_out: str | Path | No
             state.on_health(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
 
         ns = profile.namespace
-        for key in (keys.all_skeletons(ns), keys.all_forecasts(ns), f"{keys.namespace_root(ns)}/robot/*/target",
-                    f"{keys.namespace_root(ns)}/robot/*/command", keys.all_stats(ns)):
-            svc.subscribe_raw(key, on_sample)
+        svc.subscribe_raw(keys.everything(ns), on_sample)  # every stream (intents, external too) + stats
         live_sub = svc.session.liveliness().declare_subscriber(keys.all_health(ns), on_token, history=True)
         if live:
             from rich.live import Live

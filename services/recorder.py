@@ -170,7 +170,7 @@ class Recorder:
                 self._queued_bytes += len(payload)
         if fits:
             try:
-                self._queue.put_nowait((key, payload, receive_ns, None))
+                self._queue.put_nowait((key, payload, receive_ns, None, time.monotonic_ns()))
                 return True
             except queue.Full:
                 with self._lock:
@@ -182,7 +182,7 @@ class Recorder:
         receive_ns = time.time_ns() if receive_ns is None else receive_ns
         self._count(service_key, "received", "health")
         try:
-            self._queue.put_nowait((service_key, None, receive_ns, alive))
+            self._queue.put_nowait((service_key, None, receive_ns, alive, time.monotonic_ns()))
         except queue.Full:
             self._count(service_key, "dropped_queue_full", "health")
 
@@ -219,7 +219,7 @@ class Recorder:
                     continue
                 if item is _STOP:
                     break
-                key, payload, receive_ns, alive = item
+                key, payload, receive_ns, alive, arrived = item
                 if payload is not None:
                     with self._lock:
                         self._queued_bytes -= len(payload)
@@ -229,7 +229,7 @@ class Recorder:
                         cid = channels[key] = self.writer.channel(key, HEALTH_SCHEMA, JSON_ENCODING)
                     service = key.rsplit("/", 1)[-1]
                     data = json_payload({"service": service, "alive": bool(alive), "time_ns": receive_ns})
-                    self.writer.write(cid, data, receive_ns, receive_ns)
+                    self.writer.write(cid, data, receive_ns, receive_ns, 0, arrived)
                     self._count(key, "written", "health")
                     self._count(key, "bytes", "health", len(data))
                     self.writer.maybe_flush()
@@ -250,7 +250,7 @@ class Recorder:
                 cid = channels.get(key)
                 if cid is None:
                     cid = channels[key] = self.writer.channel(key, schema(cls), MESSAGE_ENCODING)
-                self.writer.write(cid, payload, receive_ns, _stamp(msg) or receive_ns, getattr(msg, "seq", 0))
+                self.writer.write(cid, payload, receive_ns, _stamp(msg) or receive_ns, getattr(msg, "seq", 0), arrived)
                 self._count(key, "written", kind)
                 self._count(key, "bytes", kind, len(payload))
                 self.writer.maybe_flush()
