@@ -70,6 +70,12 @@ class ZenohSection:
     connect: list[str] = field(default_factory=list)
     multicast: bool = False
     timestamping: bool = True
+    # Security (docs/security.md): raw zenoh JSON5 settings {"transport/link/tls/...": value}
+    # applied after the above; string values expand ${ENV} and {service}. ``router_config`` is
+    # for the router process only (ACL, credentials dictionary, listen certificate).
+    config: dict[str, Any] = field(default_factory=dict)
+    router_config: dict[str, Any] = field(default_factory=dict)
+    auth: dict[str, str] = field(default_factory=dict)  # usrpwd {user, password_file}
 
 
 @dataclass
@@ -349,6 +355,16 @@ def _zenoh(path: Path, z: dict) -> ZenohSection:
     for k in ("multicast", "timestamping"):
         if k in z:
             setattr(sec, k, _expect(path, f"zenoh.{k}", z[k], bool, "true or false"))
+    for k in ("config", "router_config"):
+        m = _mapping(path, f"zenoh.{k}", z.get(k))
+        for ck in m:
+            _expect(path, f"zenoh.{k}", ck, str, "JSON5 paths like transport/link/tls/root_ca_certificate")
+        setattr(sec, k, dict(m))
+    auth = _mapping(path, "zenoh.auth", z.get("auth"))
+    _no_unknown(path, "zenoh.auth", auth, ["user", "password_file"])
+    if auth and set(auth) != {"user", "password_file"}:
+        raise ProfileError(path, "zenoh.auth", "both user and password_file (usrpwd authentication)")
+    sec.auth = {k: _expect(path, f"zenoh.auth.{k}", v, str, "a string") for k, v in auth.items()}
     if sec.mode == "client" and not (sec.router or sec.connect):
         raise ProfileError(path, "zenoh.connect", "an endpoint to connect to (client mode needs a router)")
     return sec

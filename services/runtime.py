@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import queue
+import re
 import signal
 import threading
 import time
@@ -41,7 +42,8 @@ PARENT_ENV = "ECHO_HRI_PARENT_PID"  # set by the launcher: a child stops when it
 # ----------------------------------------------------------------------------- zenoh config
 
 
-def zenoh_config(section: ZenohSection, role: str = "service", connect: list[str] | None = None) -> Any:
+def zenoh_config(section: ZenohSection, role: str = "service", connect: list[str] | None = None,
+                 service: str = "client") -> Any:
     """Build a ``zenoh.Config`` for a service (``role="service"``) or the router process.
 
     The router listens on ``section.router``; every other process runs in ``section.mode``
@@ -66,10 +68,45 @@ def zenoh_config(section: ZenohSection, role: str = "service", connect: list[str
     cfg.insert_json5("connect/endpoints", json.dumps(conn))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(section.multicast)))
     cfg.insert_json5("timestamping/enabled", json.dumps(bool(section.timestamping)))
+    _apply_security(cfg, section, role, service)
     return cfg
 
 
-def open_session(section: ZenohSection, role: str = "service", wait_s: float = 10.0) -> Any:
+def _expand(value: Any, service: str, where: str) -> Any:
+    """``${ENV}`` and ``{service}`` in string values (recursively), so one profile template
+    serves every host: each process finds its own certificate/password files."""
+    if isinstance(value, str):
+        out = os.path.expandvars(value).replace("{service}", service)
+        if re.search(r"\$\{?[A-Za-z_]", out):  # expandvars leaves unset variables as they were
+            raise ValueError(f"{where}: environment variable in {value!r} is not set")
+        return out
+    if isinstance(value, dict):
+        return {k: _expand(v, service, where) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_expand(v, service, where) for v in value]
+    return value
+
+
+def _apply_security(cfg: Any, section: ZenohSection, role: str, service: str) -> None:
+    """zenoh.config / router_config passthrough and usrpwd credentials (docs/security.md)."""
+    layers = [("zenoh.config", section.config)] + ([("zenoh.router_config", section.router_config)] if role == "router" else [])
+    for where, mapping in layers:
+        for path, value in mapping.items():
+            cfg.insert_json5(path, json.dumps(_expand(value, service, f"{where}.{path}")))
+    if section.auth:
+        user = _expand(section.auth["user"], service, "zenoh.auth.user")
+        pw_file = _expand(section.auth["password_file"], service, "zenoh.auth.password_file")
+        try:
+            password = open(pw_file, encoding="utf-8").read().strip()
+        except OSError as exc:
+            raise ValueError(f"zenoh.auth.password_file: cannot read {pw_file}: {exc.strerror}") from None
+        if not password:
+            raise ValueError(f"zenoh.auth.password_file: {pw_file} is empty")
+        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+
+
+def open_session(section: ZenohSection, role: str = "service", wait_s: float = 10.0, service: str = "client") -> Any:
     """Open the session; a client retries for ``wait_s`` because the router may start later.
 
     (A peer opens at once and zenoh keeps retrying its connect endpoints in the background.)
@@ -80,7 +117,7 @@ def open_session(section: ZenohSection, role: str = "service", wait_s: float = 1
     delay = 0.05
     while True:
         try:
-            return zenoh.open(zenoh_config(section, role))
+            return zenoh.open(zenoh_config(section, role, service=service))
         except zenoh.ZError:
             if role == "router" or section.mode != "client" or time.monotonic() >= deadline:
                 raise
@@ -222,7 +259,7 @@ class Service:
         entry = self.profile.services.get(self.name)
         kind = entry.kind if entry is not None else self.name
         role = "router" if kind == "router" else "service"
-        self.session = open_session(self.profile.zenoh, role)
+        self.session = open_session(self.profile.zenoh, role, service=self.name)
         self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
         if self._install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
