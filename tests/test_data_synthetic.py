@@ -45,8 +45,9 @@ def test_bone_lengths_constant_per_person_and_bodies_vary(seqs):
 def test_floor_contact_every_frame(seqs):
     for s in seqs:
         lowest = s.joints[:, :, [J["l_ankle"], J["r_ankle"], J["l_foot"], J["r_foot"]], 1].min(axis=2)
-        assert np.abs(lowest).max() < 1e-4, s.name
-        assert (s.joints[..., 1] > -1e-4).all()
+        # grounding is smoothed over ~0.05 s: within a few cm of the floor, never deep below it
+        assert lowest.max() < 0.04 and lowest.min() > -0.015, s.name
+        assert abs(np.median(lowest)) < 5e-3, s.name
         assert np.median(s.joints[:, :, J["head"], 1]) > 1.2
 
 
@@ -58,7 +59,7 @@ def test_plausible_speeds_and_smoothness(seqs):
         root_speed = speed[:, :, J["pelvis"]]
         assert root_speed.max() < 3.5, s.name
         acc = np.linalg.norm(np.diff(vel, axis=1) * s.fps, axis=-1)
-        assert acc[:, :, J["pelvis"]].max() < 40.0, s.name
+        assert acc[:, :, J["pelvis"]].max() < 15.0, s.name
 
 
 def test_determinism_and_independence_of_n():
@@ -73,6 +74,20 @@ def test_determinism_and_independence_of_n():
 
 def _min_dist(s, pa, ja, pb, jb):
     return float(np.linalg.norm(s.joints[pa, :, J[ja]] - s.joints[pb, :, J[jb]], axis=-1).min())
+
+
+def test_planted_feet_do_not_skate():
+    """While walking, a foot on the ground moves far slower than the body."""
+    seqs = synthetic.generate(n=9, seed=2, scenarios=["approach", "walk_together", "depart"])
+    foot_speed, root_speed = [], []
+    for s in seqs:
+        feet = s.joints[:, :, [J["l_foot"], J["r_foot"]]]
+        v = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=1), axis=-1) * s.fps
+        rv = np.linalg.norm(np.diff(s.joints[:, :, J["pelvis"]][..., [0, 2]], axis=1), axis=-1) * s.fps
+        planted = (feet[:, 1:, :, 1] < 0.01) & (rv > 0.5)[..., None]
+        foot_speed.append(v[planted])
+        root_speed.append(rv[rv > 0.5])
+    assert np.median(np.concatenate(foot_speed)) < 0.25 * np.median(np.concatenate(root_speed))
 
 
 def test_interactions_make_contact():
@@ -103,7 +118,7 @@ def test_spec_and_canonical():
         root = s.joints[0, 0, J["pelvis"]]
         assert abs(root[0]) < 1e-5 and abs(root[2]) < 1e-5
         assert abs(facing_yaw(s.joints[0, 0])) < 1e-5
-        assert s.joints[..., 1].min() == pytest.approx(0.0, abs=1e-5)
+        assert s.joints[..., 1].min() == pytest.approx(0.0, abs=1e-5)  # canonical floor: lowest joint
     with pytest.raises(SpecError, match="scenarios: unknown"):
         load("synthetic?scenarios=dance")
     with pytest.raises(SpecError, match="n=0 must be >= 1"):

@@ -5,7 +5,7 @@ skeleton, so bone lengths are exact and constant per person; body sizes and prop
 per person. Motion is planned as min-jerk profiles (root paths, turns, leaning, reach
 weights); legs follow a phase-driven gait derived from the root speed; arms reach world
 targets (a partner's hand, back, chest) with analytic two-link IK; every frame is grounded so
-the lowest foot joint touches y = 0. Deterministic by seed: sequence i of ``seed`` uses
+the lowest foot joint touches y = 0 (within a few cm: the grounding is smoothed). Deterministic by seed: sequence i of ``seed`` uses
 ``numpy.random.default_rng([seed, i])``, so a sequence does not depend on ``n``.
 """
 
@@ -202,8 +202,16 @@ class Pose:
                 + up * np.array([0.0, 1.0, 0.0]))
 
 
+STANCE = 0.6  # fraction of a gait cycle a foot is on the ground
+
+
 def _gait(plan: Plan, fps: float, phase0: float) -> dict[str, np.ndarray]:
-    """Leg angles and arm swing from the root speed (stepping also while turning on the spot)."""
+    """Leg angles and arm swing from the root speed (stepping also while turning on the spot).
+
+    Each foot's horizontal offset from its hip moves back linearly during stance, at exactly the
+    root speed (so a planted foot does not skate), and forward along a min-jerk arc in swing,
+    with the knee bending. A cycle is two steps of ``stride``; strides shorten when slow.
+    """
     dt = 1.0 / fps
     vel = np.gradient(plan.xz, dt, axis=0) if len(plan.xz) > 1 else np.zeros_like(plan.xz)
     fwd = np.stack([np.sin(plan.yaw), np.cos(plan.yaw)], -1)
@@ -211,18 +219,29 @@ def _gait(plan: Plan, fps: float, phase0: float) -> dict[str, np.ndarray]:
     speed = np.linalg.norm(vel, axis=-1)
     yaw_rate = np.abs(np.gradient(np.unwrap(plan.yaw), dt)) if len(plan.yaw) > 1 else np.zeros_like(plan.yaw)
     eff = speed + 0.25 * yaw_rate
-    amp = np.clip(eff / 1.2, 0.0, 1.0) ** 0.8
-    stride = 1.45 * plan.body.height / 1.75
+    amp = np.clip(eff / 0.3, 0.0, 1.0)  # legs come together when standing still
+    size = plan.body.height / 1.75
+    stride = 1.45 * size * (0.55 + 0.45 * np.clip(eff / 1.3, 0.0, 1.0))
     direction = np.where(v_fwd < -0.05, -1.0, 1.0)
-    phi = phase0 + np.cumsum(2.0 * np.pi * eff * direction / stride * dt)
+    cycle = phase0 / (2 * np.pi) + np.cumsum(eff * direction / stride * dt)
+    leg = float(-plan.body.offsets[J["l_knee"], 1] - plan.body.offsets[J["l_ankle"], 1])
+    reach = amp * STANCE * stride / 2.0  # foot offset at heel strike / toe off
     out: dict[str, np.ndarray] = {}
-    for side, ph in (("l", phi), ("r", phi + np.pi)):
-        hip = amp * (0.08 + 0.38 * np.sin(ph)) + plan.hip_extra.get(side, 0.0)
-        knee = amp * (0.06 + 0.95 * np.clip(np.cos(ph), 0.0, None) ** 1.5) + plan.knee_extra.get(side, 0.0)
+    xs = {}
+    for side, shift in (("l", 0.0), ("r", 0.5)):
+        u = np.mod(cycle + shift, 1.0)
+        in_stance = u < STANCE
+        sw = np.clip((u - STANCE) / (1.0 - STANCE), 0.0, 1.0)
+        x = np.where(in_stance, reach * (1.0 - 2.0 * u / STANCE), reach * (-1.0 + 2.0 * minjerk(sw, 0.0, 1.0)))
+        xs[side] = x
+        hip = np.arcsin(np.clip(x / leg, -0.95, 0.95)) + plan.hip_extra.get(side, 0.0)
+        knee = amp * np.where(in_stance, 0.08, 0.08 + 1.0 * np.sin(np.pi * sw) ** 2) + plan.knee_extra.get(side, 0.0)
+        knee = np.clip(knee, 0.0, 2.3)
         out[f"{side}_hip"] = hip
-        out[f"{side}_knee"] = np.clip(knee, 0.0, 2.3)
-        out[f"{side}_ankle"] = 0.6 * (hip - knee)
-        out[f"{side}_swing"] = -amp * 0.13 * plan.body.height / 1.75 * np.sin(ph)
+        out[f"{side}_knee"] = knee
+        out[f"{side}_ankle"] = hip - knee  # keeps the foot level
+    out["l_swing"] = 0.3 * xs["r"]  # arms swing with the opposite leg
+    out["r_swing"] = 0.3 * xs["l"]
     return out
 
 
@@ -276,6 +295,18 @@ def _look_yaw(plan: Plan, partner_xz: np.ndarray) -> np.ndarray:
     return np.clip(delta, -1.0, 1.0) * 0.7
 
 
+GROUND_SMOOTHING_S = 0.05  # s; Gaussian sigma of the grounding height over time
+
+
+def _smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian smoothing of a (T,) signal with edge padding."""
+    if sigma_frames <= 0 or len(x) < 2:
+        return x
+    r = int(np.ceil(3 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_frames) ** 2)
+    return np.convolve(np.pad(x, (r, r), mode="edge"), k / k.sum(), mode="valid")
+
+
 def realise(plans: tuple[Plan, Plan], fps: float, rng: np.random.Generator) -> np.ndarray:
     """Plans of two persons -> (2, T, 22, 3) positions, grounded per frame."""
     stage1, gaits, grounds, locals_ = [], [], [], []
@@ -286,7 +317,10 @@ def realise(plans: tuple[Plan, Plan], fps: float, rng: np.random.Generator) -> n
         local = _local_rotations(plan, gait, neck)
         root = np.stack([plan.xz[:, 0], np.full(len(plan.yaw), plan.body.offsets[0, 1]), plan.xz[:, 1]], -1)
         pos, world = forward_kinematics(plan.body.offsets, local, root)
-        ground = pos[:, _FOOT, 1].min(axis=1)
+        # Lowest foot joint, smoothed over ~0.05 s: on the hard minimum the pelvis kinks where
+        # the stance foot changes (~15-30 m/s^2 vertical); smoothed it stays ~5-10 m/s^2, at the
+        # cost of feet hovering up to ~3 cm or sinking up to ~1 cm at those instants.
+        ground = _smooth(pos[:, _FOOT, 1].min(axis=1), GROUND_SMOOTHING_S * fps)
         pos[..., 1] -= ground[:, None]
         stage1.append(Pose(pos, world, plan.yaw))
         gaits.append(gait)
@@ -353,96 +387,115 @@ def _walk_time(dist: float, speed: float) -> float:
 
 
 def _facing_pair(c: Ctx, d0: float, d1: float, start_a: float, start_b: float | None,
-                 lat: tuple[float, float] = (-0.08, 0.08)) -> tuple[Plan, Plan, float]:
+                 lat: tuple[float, float] = (-0.08, 0.08), deadline: float = 2.5) -> tuple[Plan, Plan, float]:
     """Two people facing each other d0 apart who walk until d1 apart (B stands if start_b is None).
 
-    Start times are in units of the 4 s timeline; returns when they stop, in seconds. ``lat``:
-    range of B's sideways offset (negative brings the two right hands in line).
+    Start times and ``deadline`` (walking has ended, speeding up if needed) are in units of the
+    4 s timeline; returns when they stop, in seconds. ``lat``: range of B's sideways offset
+    (negative brings the two right hands in line).
     """
     lat = c.u(*lat)
     va, vb = c.u(0.9, 1.4), c.u(0.9, 1.4)
     share = c.u(0.35, 0.65) if start_b is not None else 1.0
     da, db = (d0 - d1) * share, (d0 - d1) * (1 - share)
     ta0 = start_a * c.k
-    ta1 = ta0 + _walk_time(da, va)
+    ta1 = ta0 + min(_walk_time(da, va), max(deadline * c.k - ta0, 0.6))
     a = Plan(c.bodies[0], c.line(0, 0, 0, da, ta0 / c.k, ta1 / c.k) + c.sway(), c.const(0.0), c.const(c.u(0.0, 0.06)))
     if start_b is None:
         b_xz, tb1 = np.array([lat, d0]) + c.sway(), 0.0
     else:
         tb0 = start_b * c.k
-        tb1 = tb0 + _walk_time(db, vb)
+        tb1 = tb0 + min(_walk_time(db, vb), max(deadline * c.k - tb0, 0.6))
         b_xz = c.line(lat, d0, lat, d0 - db, tb0 / c.k, tb1 / c.k) + c.sway()
     b = Plan(c.bodies[1], b_xz, c.const(np.pi), c.const(c.u(0.0, 0.06)))
     return a, b, max(ta1, tb1)
 
 
-def _reach_apart(c: Ctx, height_frac: float, extension: float, lateral: float = 0.1) -> float:
-    """Pelvis distance at which both right hands meet at ``height_frac`` x the shorter height.
+def _standing_shoulder_y(body: Body) -> float:
+    """Right-shoulder height of the upright rest pose once grounded (lowest foot joint at 0)."""
+    off = body.offsets[:, 1]
+    pelvis = off[J["pelvis"]]
+    toe = pelvis + off[J["r_hip"]] + off[J["r_knee"]] + off[J["r_ankle"]] + off[J["r_foot"]]
+    shoulder = pelvis + sum(off[J[n]] for n in ("spine1", "spine2", "spine3", "r_collar", "r_shoulder"))
+    return float(shoulder - min(toe, pelvis + off[J["r_hip"]] + off[J["r_knee"]] + off[J["r_ankle"]]))
 
-    ``extension``: hand distance from the shoulder as a fraction of the arm length (< 1: the
-    elbow stays bent).
+
+def _reach_apart(c: Ctx, height_frac: float, extension: float, lateral: float = 0.2) -> tuple[float, float, float]:
+    """(pelvis distance, hand height, person 0's share of the distance) where right hands meet.
+
+    The height starts at ``height_frac`` x the mean body height and is moved, if needed, to
+    where both can reach it with the hand at least ~0.6 x ``extension`` x arm length in front
+    of the shoulder. ``extension``: hand-to-shoulder distance as a fraction of the arm length
+    (< 1: the elbow stays bent). ``lateral``: sideways distance between the right shoulders.
     """
-    h_goal = height_frac * min(b.height for b in c.bodies)
-    d = 0.0
+    h_goal = height_frac * float(np.mean([b.height for b in c.bodies]))
+    lo, hi = -np.inf, np.inf
     for body in c.bodies:
-        l1, l2 = body.arm()
-        shoulder_y = body.offsets[0, 1] + sum(body.offsets[J[n], 1] for n in ("spine1", "spine2", "spine3", "r_collar", "r_shoulder"))
-        v = shoulder_y - 0.07 * body.height / 1.75 - h_goal  # pelvis stands ~ankle height lower
-        reach2 = (extension * (l1 + l2)) ** 2 - v * v - (lateral / 2) ** 2
-        d += math.sqrt(max(reach2, 0.01))
-    return max(d, 0.45)
+        span = 0.8 * extension * sum(body.arm())
+        sy = _standing_shoulder_y(body)
+        lo, hi = max(lo, sy - span), min(hi, sy + span)
+    h_goal = float(np.clip(h_goal, lo, hi)) if lo <= hi else float(0.5 * (lo + hi))
+    reach = []
+    for body in c.bodies:
+        v = _standing_shoulder_y(body) - h_goal
+        reach2 = (extension * sum(body.arm())) ** 2 - v * v - (lateral / 2) ** 2
+        reach.append(math.sqrt(max(reach2, 0.01)))
+    d = sum(reach)
+    return max(d, 0.45), h_goal, reach[0] / d
 
 
-def _meet_point(up_frac: float, lateral_frac: float = 0.5) -> Goal:
-    """Between the two right shoulders at a height fraction of the shorter person."""
+def _meet_point(height: float, lateral_frac: float = 0.5) -> Goal:
+    """Between the two right shoulders (``lateral_frac`` of the way to the partner's), at ``height`` m."""
     def goal(me: Pose, other: Pose) -> np.ndarray:
         mid = (1 - lateral_frac) * me.pos[:, J["r_shoulder"]] + lateral_frac * other.pos[:, J["r_shoulder"]]
-        h = min(me.pos[:, J["head"], 1].max(), other.pos[:, J["head"], 1].max()) / 0.89
         mid = mid.copy()
-        mid[:, 1] = up_frac * h
+        mid[:, 1] = height
         return mid
     return goal
 
 
 def _approach(c: Ctx) -> tuple[Plan, Plan]:
-    a, b, _ = _facing_pair(c, c.u(3.0, 4.2), c.u(0.9, 1.3), c.u(0.0, 0.5), c.u(0.0, 0.6))
+    a, b, _ = _facing_pair(c, c.u(2.8, 4.0), c.u(0.9, 1.3), c.u(0.0, 0.5), c.u(0.0, 0.6), deadline=3.6)
     return a, b
 
 
 def _handshake(c: Ctx) -> tuple[Plan, Plan]:
     hf = c.u(0.58, 0.64)
-    apart = _reach_apart(c, hf, c.u(0.85, 0.95))
-    a, b, stop = _facing_pair(c, c.u(2.4, 3.2), apart, c.u(0.0, 0.3), c.u(0.0, 0.3), lat=(-0.2, -0.12))
+    apart, h_meet, share = _reach_apart(c, hf, c.u(0.8, 0.9))
+    a, b, stop = _facing_pair(c, c.u(2.2, 3.0), apart, c.u(0.0, 0.3), c.u(0.0, 0.3), lat=(-0.2, -0.12), deadline=2.4)
     t0 = stop - c.u(0.3, 0.5)
     hold = c.u(0.8, 1.2)
     w = pulse(c.t, t0, t0 + 0.5, t0 + 0.5 + hold, t0 + 1.0 + hold)
     freq, ph = c.u(1.8, 2.6), c.u(0, np.pi)
 
-    def goal(me: Pose, other: Pose) -> np.ndarray:
-        g = _meet_point(hf)(me, other)
-        g[:, 1] += 0.03 * np.sin(2 * np.pi * freq * c.t + ph) * pulse(c.t, t0 + 0.4, t0 + 0.6, t0 + 0.4 + hold, t0 + 0.6 + hold)
-        return g
+    pump = 0.03 * np.sin(2 * np.pi * freq * c.t + ph) * pulse(c.t, t0 + 0.4, t0 + 0.6, t0 + 0.4 + hold, t0 + 0.6 + hold)
 
-    a.reach["r"] = Reach(w, goal)
-    b.reach["r"] = Reach(w, goal)
+    def shake(frac: float) -> Goal:
+        def goal(me: Pose, other: Pose) -> np.ndarray:
+            g = _meet_point(h_meet, frac)(me, other)
+            g[:, 1] += pump
+            return g
+        return goal
+
+    a.reach["r"] = Reach(w, shake(share))
+    b.reach["r"] = Reach(w, shake(1.0 - share))
     return a, b
 
 
 def _high_five(c: Ctx) -> tuple[Plan, Plan]:
     hf = c.u(0.95, 1.02)
-    apart = _reach_apart(c, hf, c.u(0.9, 0.97))
-    a, b, stop = _facing_pair(c, c.u(2.6, 3.4), apart, c.u(0.0, 0.3), c.u(0.0, 0.3), lat=(-0.2, -0.12))
+    apart, h_meet, share = _reach_apart(c, hf, c.u(0.82, 0.9))
+    a, b, stop = _facing_pair(c, c.u(2.2, 3.0), apart, c.u(0.0, 0.3), c.u(0.0, 0.3), lat=(-0.2, -0.12), deadline=2.8)
     t0 = stop - c.u(0.0, 0.3)
     up = c.u(0.3, 0.45)
-    w = pulse(c.t, t0, t0 + up, t0 + up + 0.08, t0 + up + 0.6)
-    goal = _meet_point(hf)
-    a.reach["r"] = Reach(w, goal, pole=(1.0, -0.5, -0.3))
-    b.reach["r"] = Reach(w, goal, pole=(1.0, -0.5, -0.3))
+    w = pulse(c.t, t0, t0 + up, t0 + up + 0.12, t0 + up + 0.6)
+    a.reach["r"] = Reach(w, _meet_point(h_meet, share), pole=(1.0, -0.5, -0.3))
+    b.reach["r"] = Reach(w, _meet_point(h_meet, 1.0 - share), pole=(1.0, -0.5, -0.3))
     return a, b
 
 
 def _hug(c: Ctx) -> tuple[Plan, Plan]:
-    a, b, stop = _facing_pair(c, c.u(2.0, 2.8), c.u(0.38, 0.48), c.u(0.0, 0.3), c.u(0.0, 0.3))
+    a, b, stop = _facing_pair(c, c.u(1.8, 2.6), c.u(0.38, 0.48), c.u(0.0, 0.3), c.u(0.0, 0.3), deadline=2.2)
     t0 = stop - c.u(0.6, 0.9)
     hold = c.u(1.0, 1.6)
     w = pulse(c.t, t0, t0 + 0.7, t0 + 0.7 + hold, t0 + 1.4 + hold)
@@ -485,13 +538,13 @@ def _wave(c: Ctx) -> tuple[Plan, Plan]:
 
 def _handover(c: Ctx) -> tuple[Plan, Plan]:
     hf = c.u(0.55, 0.62)
-    apart = _reach_apart(c, hf, c.u(0.8, 0.92))
-    a, b, stop = _facing_pair(c, c.u(1.9, 2.6), apart, c.u(0.0, 0.4), c.u(0.2, 0.8), lat=(-0.2, -0.12))
+    apart, h_meet, share = _reach_apart(c, hf, c.u(0.75, 0.88))
+    a, b, stop = _facing_pair(c, c.u(1.5, 2.2), apart, c.u(0.0, 0.3), c.u(0.0, 0.5), lat=(-0.2, -0.12), deadline=2.4)
     t0 = stop - c.u(0.4, 0.7)
     lag = c.u(0.3, 0.6)
-    goal = _meet_point(hf)
-    a.reach["r"] = Reach(pulse(c.t, t0, t0 + 0.7, t0 + 0.7 + lag + 0.4, t0 + 1.5 + lag + 0.4), goal)
-    b.reach["r"] = Reach(pulse(c.t, t0 + lag, t0 + lag + 0.7, t0 + 0.9 + lag + 0.4, t0 + 1.6 + lag + 0.4), goal)
+    a.reach["r"] = Reach(pulse(c.t, t0, t0 + 0.7, t0 + 0.7 + lag + 0.4, t0 + 1.5 + lag + 0.4), _meet_point(h_meet, share))
+    b.reach["r"] = Reach(pulse(c.t, t0 + lag, t0 + lag + 0.7, t0 + 0.9 + lag + 0.4, t0 + 1.6 + lag + 0.4),
+                         _meet_point(h_meet, 1.0 - share))
     return a, b
 
 
