@@ -274,6 +274,9 @@ def recorded_channels(path: str | Path) -> list[tuple[str, str]]:
 def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 2.0) -> ReplayReport:
     """Replay ``path`` on the zenoh network of ``profile`` as service ``replay``.
 
+    Keys go out under ``options.namespace`` or else the profile's namespace: the replay feeds
+    the services of that profile, whatever namespace the recording was made in.
+
     Waits up to ``wait_s`` for subscribers of the selected topics before the first message, so
     the head of the recording is not published into the void.
     """
@@ -282,10 +285,10 @@ def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 
     from services.runtime import Service
 
     ns = options.namespace or profile.namespace
+    options = dataclasses.replace(options, namespace=ns)  # where this profile's services listen
     recorded = recorded_namespace(path)
-    if options.namespace is None and recorded is not None and recorded != profile.namespace:
-        log.warning("publishing under the recorded echo/%s/; this profile's services listen on echo/%s/ "
-                    "(pass --namespace %s to remap)", recorded, profile.namespace, profile.namespace)
+    if recorded is not None and recorded != ns:
+        log.info("remapping the recorded echo/%s/ to echo/%s/", recorded, ns)
     svc = Service("replay", dataclasses.replace(profile, namespace=ns))
     svc.start()
     stop = threading.Event()

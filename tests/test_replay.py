@@ -87,12 +87,13 @@ def test_loop_restamp_and_truncated_recording(tmp_path):
     assert "a cut-off chunk lost the messages" in report.summary()
 
 
-def test_echo_hri_replay_process_publishes_with_timing_under_new_namespace(tmp_path):
+def test_echo_hri_replay_process_publishes_with_timing_under_the_profile_namespace(tmp_path):
     zenoh = pytest.importorskip("zenoh")
     path = _recording(tmp_path)
     new_ns = f"r{uuid.uuid4().hex[:8]}"
     listen = free_port()
-    profile = write_profile(tmp_path / "p.yaml", "unused", free_port(), connect=[f"tcp/127.0.0.1:{listen}"])
+    # No --namespace: keys go out under the profile's namespace (the recorded "orig" is remapped).
+    profile = write_profile(tmp_path / "p.yaml", new_ns, free_port(), connect=[f"tcp/127.0.0.1:{listen}"])
     session = peer_session(listen_port=listen)
     got, wrong = [], []
     sub = session.declare_subscriber(f"echo/{new_ns}/scene/**", lambda s: got.append((str(s.key_expr), time.monotonic_ns())))
@@ -100,7 +101,7 @@ def test_echo_hri_replay_process_publishes_with_timing_under_new_namespace(tmp_p
     try:
         proc = subprocess.run(
             [sys.executable, "-c", "from services.cli import main; main()", "replay", str(path), "--profile",
-             str(profile), "--namespace", new_ns, "--rate", "1", "--wait", "10"],
+             str(profile), "--rate", "1", "--wait", "10"],
             cwd=REPO, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         time.sleep(0.2)

@@ -41,8 +41,8 @@ def register(app: typer.Typer) -> None:
         topics: list[str] = typer.Option([], "--topics", help="Key kinds (skeleton, forecast, intent, target, "
                                          "command, stats) or key globs ('scene/s0/**'); repeat or comma-separate. "
                                          "Default: every stream but stats."),
-        namespace: Optional[str] = typer.Option(None, "--namespace", help="Publish under echo/NS/ instead of the "
-                                                "recorded namespace (remaps the echo/<ns>/ prefix)."),
+        namespace: Optional[str] = typer.Option(None, "--namespace", help="Publish under echo/NS/ (remaps the "
+                                                "recorded echo/<ns>/ prefix; default: the profile's namespace)."),
         profile: Optional[str] = typer.Option(None, "--profile", help=f"Deploy profile (default {DEFAULT_PROFILE})."),
         set_: list[str] = typer.Option([], "--set", help="Profile override KEY=VALUE."),
         restamp: bool = typer.Option(False, "--restamp", help="Shift every time stamp in the payloads to now."),
