@@ -81,3 +81,14 @@ def test_semicolon_concatenates(tmp_path):
     _write_sbu_clip(tmp_path / "b", "s03s04", "06")
     seqs = load(f"sbu:{tmp_path / 'a'} ; sbu:{tmp_path / 'b'}")
     assert [s.label for s in seqs] == ["approaching", "hugging"]
+
+
+def test_file_errors_name_spec_and_file(tmp_path):
+    d = tmp_path / "s01s02" / "05" / "001"
+    d.mkdir(parents=True)
+    (d / "skeleton_pos.txt").write_text("1,2,3\n")
+    with pytest.raises(SpecError) as info:
+        load(f"sbu:{tmp_path}?split=train")
+    msg = str(info.value)
+    assert f"sbu:{tmp_path}?split=train" in msg and "skeleton_pos.txt" in msg and "line 1" in msg
+    assert info.value.spec == f"sbu:{tmp_path}?split=train"

@@ -35,7 +35,12 @@ SHARED_ENV = "ECHO_HRI_SHARED"
 
 
 class SpecError(ValueError):
-    """A data spec (or a file it names) cannot be used. ``spec`` is the offending text."""
+    """A data spec (or a file it names) cannot be used.
+
+    ``spec`` is the offending spec text or file path, ``reason`` what is wrong with it. Errors
+    raised about a file inside a source are re-raised by :func:`load_one` naming both the spec
+    and the file, so the user sees which spec and which file/line to fix.
+    """
 
     def __init__(self, spec: str, reason: str) -> None:
         super().__init__(f"data spec {spec!r}: {reason}")
@@ -189,8 +194,10 @@ def load_one(spec: str) -> list[InteractionSequence]:
     try:
         seqs = loader(parsed.target, params)
         params.finish()
-    except SpecError:
-        raise
+    except SpecError as exc:
+        if exc.spec == parsed.text:
+            raise
+        raise SpecError(parsed.text, f"{exc.spec}: {exc.reason}") from exc
     except (OSError, ValueError) as exc:
         raise SpecError(parsed.text, str(exc)) from exc
     log.info("%s: %d sequences", parsed.text, len(seqs))
