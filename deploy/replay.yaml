@@ -1,5 +1,6 @@
 # A recording as the source: ingest plays the skeletons of an MCAP file (resampled to 30 Hz, looped)
-# through the live forecaster and retargeter. Pick the file with
+# through the live forecaster and retargeter. By default the latest demo run (`echo-hri demo`
+# links recordings/demo-latest.mcap to its recording); pick another file with
 #   echo-hri launch deploy/replay.yaml --set services.ingest.source=mcap:recordings/demo-....mcap
 # (or publish a recording verbatim with `echo-hri replay FILE --profile deploy/replay.yaml`).
 namespace: replay
@@ -9,7 +10,7 @@ scenes:
 robot: {name: tiago_dual, stands_in_for: p1}
 services:
   router:   {}
-  ingest:   {source: "mcap:recordings/sample.mcap", rate_hz: 30}
+  ingest:   {source: "mcap:recordings/demo-latest.mcap", rate_hz: 30}
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 200, stale_after_ms: 300}

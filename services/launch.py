@@ -298,10 +298,23 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
         snap = state.snapshot()
         report["latency_ms"], report["streams"] = snap["latency_ms"], snap["streams"]
     report["recording"] = str(recording) if recording else None
+    if recording is not None and recording.is_file():
+        _link_latest(recording, profile.namespace)
     report["accuracy"] = _accuracy(recording)
     out.write(format_summary(report) + "\n")
     out.flush()
     return report
+
+
+def _link_latest(recording: Path, namespace: str) -> None:
+    """``<dir>/<ns>-latest.mcap`` → the newest recording (what deploy/replay.yaml plays)."""
+    link = recording.parent / f"{namespace}-latest.mcap"
+    try:
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(recording.name)
+    except OSError as exc:
+        log.warning("could not link %s: %s", link, exc)
 
 
 def _accuracy(recording: Path | None) -> dict[str, Any] | str:

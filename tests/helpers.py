@@ -176,3 +176,40 @@ def open_router(port: int) -> Any:
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("timestamping/enabled", "true")
     return zenoh.open(cfg)
+
+
+TINY_ECHO = {"d_model": 32, "n_heads": 2, "n_self_layers": 1, "n_temporal_mlp": 1, "n_refine": 1}
+
+
+def tiny_echo_checkpoint(path: Path, seed: int = 0) -> Path:
+    """A real (untrained, small) ECHO checkpoint with text conditioning on.
+
+    The decoder's zero-initialised output layer gets small random weights so the network's
+    output depends on its inputs (observed motion and intent), as a trained one does.
+    """
+    import torch
+
+    from echo_model import checkpoint as ckpt_io
+
+    cfg = ckpt_io.make_config("echo", dict(TINY_ECHO))
+    torch.manual_seed(seed)
+    model = ckpt_io.build_model("echo", cfg)
+    torch.nn.init.normal_(model.decoder.net[-1].weight, std=0.05)
+    ck = ckpt_io.Checkpoint(kind="echo", config=cfg, state_dict=model.state_dict(), data=["synthetic"], metrics={})
+    return ckpt_io.save(Path(path), ck)
+
+
+def tiny_retarget_checkpoint(path: Path, robot: str = "tiago_dual", seed: int = 0) -> Path:
+    """A real (untrained, small) shared-space checkpoint for ``robot``."""
+    import torch
+
+    from echo_model.retarget import checkpoint as rck
+    from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
+    from echo_model.robots.registry import get_robot
+
+    rm = get_robot(robot)
+    torch.manual_seed(seed)
+    m = SharedSpace(SharedSpaceConfig(latent_dim=8, hidden=16, layers=1, robots={rm.name: rm.num_joints}))
+    m.set_robot_limits(rm.name, rm.lower, rm.upper)
+    table = {rm.name: {"joint_names": list(rm.joint_names), "lower": rm.lower.tolist(), "upper": rm.upper.tolist()}}
+    return rck.save(Path(path), m.eval(), table, {"command": "tests.helpers.tiny_retarget_checkpoint"})
