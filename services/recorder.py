@@ -77,6 +77,18 @@ def output_path(template: str, namespace: str, service: str = "recorder", now: f
                              "use {namespace}, {time}, {service}, {pid}") from None
 
 
+def unique_path(path: Path) -> Path:
+    """``path``, or ``<stem>.partN<suffix>`` if it exists: a recorder restarted by the launcher
+    (same second, or a fixed ``out``) must never truncate the file its crashed run left behind."""
+    if not path.exists():
+        return path
+    for n in range(1, 10_000):
+        candidate = path.with_name(f"{path.stem}.part{n}{path.suffix}")
+        if not candidate.exists():
+            return candidate
+    raise RecordingError(f"{path}: 10000 parts already exist")
+
+
 def _stamp(msg: Any) -> int:
     """The message's own time: what MCAP calls publish_time."""
     for name in ("capture_time_ns", "published_time_ns", "issued_time_ns", "stamp_ns", "start_time_ns",
@@ -311,7 +323,7 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
     chunk_ms = float(getattr(cfg, "chunk_ms", 100.0))
     compression = str(getattr(cfg, "compression", "lz4"))
     queue_size = int(getattr(cfg, "queue_size", DEFAULT_QUEUE_SIZE))
-    path = output_path(template, profile.namespace, name)
+    path = unique_path(output_path(template, profile.namespace, name))
     svc = Service(name, profile)
     svc.start()
     recorder: Recorder | None = None

@@ -6,7 +6,7 @@ import json
 
 from echo_model.recording_io import metadata_dict, read_all
 from protocol.codec import encode
-from services.recorder import Recorder, output_path
+from services.recorder import Recorder, output_path, unique_path
 from tests.recording_util import pose, skeleton
 
 
@@ -51,3 +51,12 @@ def test_output_path_template():
 
     with pytest.raises(RecordingError, match="unknown placeholder"):
         output_path("recordings/{nmespace}.mcap", "demo")
+
+
+def test_a_restarted_recorder_never_overwrites_the_previous_file(tmp_path):
+    first = tmp_path / "demo.mcap"
+    assert unique_path(first) == first
+    first.write_bytes(b"crashed run")
+    assert unique_path(first) == tmp_path / "demo.part1.mcap"
+    (tmp_path / "demo.part1.mcap").write_bytes(b"second crash")
+    assert unique_path(first) == tmp_path / "demo.part2.mcap"
