@@ -200,7 +200,10 @@ def load_one(spec: str) -> list[InteractionSequence]:
         raise SpecError(parsed.text, f"{exc.spec}: {exc.reason}") from exc
     except (OSError, ValueError) as exc:
         raise SpecError(parsed.text, str(exc)) from exc
-    log.info("%s: %d sequences", parsed.text, len(seqs))
+    if seqs:
+        log.info("%s: %d sequences", parsed.text, len(seqs))
+    else:
+        log.warning("%s: no sequences (filters exclude everything?)", parsed.text)
     return list(seqs)
 
 
