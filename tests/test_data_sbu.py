@@ -84,6 +84,14 @@ def test_malformed_line_names_file_and_line(tmp_path):
         load(f"sbu:{tmp_path}")
 
 
+def test_root_may_be_dataset_folder_or_one_pair(tmp_path):
+    _write_clip(tmp_path / "SBU", pair="s01s02", cls="01")
+    _write_clip(tmp_path / "SBU", pair="s03s04", cls="02")
+    assert len(load(f"sbu:{tmp_path}")) == 2
+    (seq,) = load(f"sbu:{tmp_path / 'SBU' / 's03s04'}")
+    assert seq.label == "departing" and seq.meta["split"] == "test"
+
+
 def test_bad_dirs_and_pairs(tmp_path):
     with pytest.raises(SpecError, match="not found"):
         load(f"sbu:{tmp_path / 'nope'}")

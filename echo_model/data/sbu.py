@@ -178,7 +178,7 @@ def load_pair(pair_dir: Path) -> list[InteractionSequence]:
 
 
 def load_sbu(root: Path | str | None = None, pairs: list[str] | None = None, split: str | None = None) -> list[InteractionSequence]:
-    """Load SBU clips from ``root`` (the ``SBU`` folder, or one ``sAAsBB`` folder).
+    """Load SBU clips from ``root`` (the ``SBU`` folder, its parent, or one ``sAAsBB`` folder).
 
     ``pairs`` keeps only those actor-pair folders, ``split`` only pairs of that split.
     """
@@ -187,6 +187,8 @@ def load_sbu(root: Path | str | None = None, pairs: list[str] | None = None, spl
         raise SpecError(str(root), "SBU folder not found (expected SBU/sAAsBB/CC/NNN/skeleton_pos.txt)")
     if split is not None and split not in SPLITS:
         raise SpecError(str(root), f"split={split!r} must be one of {list(SPLITS)}")
+    if not _PAIR_RE.match(root.name) and (root / "SBU").is_dir():
+        root = root / "SBU"  # the dataset folder (sbu_kinect) instead of its SBU/ subfolder
     if _PAIR_RE.match(root.name):
         pair_dirs = [root]
     else:
