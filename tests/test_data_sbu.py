@@ -110,6 +110,7 @@ def test_split_constants_are_disjoint_and_cover_all_classes():
 
 
 @needs_sbu
+@pytest.mark.needs_sbu
 def test_real_data_split():
     train = load("sbu?split=train")
     test = load("sbu?split=test")
@@ -124,6 +125,7 @@ def test_real_data_split():
 
 
 @needs_sbu
+@pytest.mark.needs_sbu
 def test_real_data_geometry():
     seqs = load("sbu?pairs=s01s02,s05s02")
     assert {s.meta["pair"] for s in seqs} == {"s01s02", "s05s02"}
@@ -140,6 +142,7 @@ def test_real_data_geometry():
 
 
 @needs_sbu
+@pytest.mark.needs_sbu
 def test_real_data_is_right_handed():
     """In handshakes each person's forward, (l_hip - r_hip) x up, points at the partner.
 
