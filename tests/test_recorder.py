@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 import uuid
 
@@ -20,17 +22,23 @@ from protocol.codec import decode, decode_key, encode  # noqa: E402
 from protocol.messages import Intent, ServiceStats  # noqa: E402
 from services.recover import recover  # noqa: E402
 from tests.recording_util import (  # noqa: E402
-    DT_NS, forecast, free_port, peer_session, pose, skeleton, start_module, wait_file, wait_matching, write_profile,
+    DT_NS, REPO, forecast, free_port, peer_session, pose, skeleton, start_module, wait_file, wait_matching, write_profile,
 )
 
 
-def _start_recorder(tmp_path, chunk_ms=100):
+def _start_recorder(tmp_path, chunk_ms=100, cli=False):
+    """The recorder process: via ``echo-hri run recorder`` (cli) or ``python -m services.recorder``."""
     ns = f"t{uuid.uuid4().hex[:8]}"
     port = free_port()
     profile = write_profile(tmp_path / "p.yaml", ns, port, recorder={"chunk_ms": chunk_ms})
     out = tmp_path / "rec.mcap"
-    proc = start_module("services.recorder", "--profile", str(profile), "--out", str(out),
-                        log_path=tmp_path / "recorder.log")
+    log_path = tmp_path / "recorder.log"
+    if cli:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", "from services.cli import main; main()", "run", "recorder", "--profile", str(profile),
+             "--set", f"services.recorder.out={out}"], cwd=REPO, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT)
+    else:
+        proc = start_module("services.recorder", "--profile", str(profile), "--out", str(out), log_path=log_path)
     return ns, port, out, proc
 
 
@@ -61,7 +69,7 @@ def _wait_received(session, ns, expected_total, timeout_s=10.0):
 
 
 def test_recording_reads_back_with_official_reader_and_counts_match(tmp_path):
-    ns, port, out, proc = _start_recorder(tmp_path)
+    ns, port, out, proc = _start_recorder(tmp_path, cli=True)
     session = peer_session(connect_port=port)
     try:
         token = session.liveliness().declare_token(keys.health(ns, "tester"))
