@@ -106,24 +106,23 @@ class Scheduler:
         st.intent = text.strip()
         return True
 
-    def _active(self, st: SceneState) -> list[str]:
-        newest = max(b.last_capture_ns for b in st.buffers.values())
-        return [p for p in st.scene.persons
-                if st.buffers[p].full and st.buffers[p].last_capture_ns >= newest - self.stale_ns]
-
     def due(self, now: float | None = None) -> list[Job]:
         now = time.monotonic() if now is None else now
         jobs = []
         for st in self.scenes.values():
             if st.pending_since is None:
                 continue
-            active = self._active(st)
+            newest = max(b.last_capture_ns for b in st.buffers.values())
+            present = [p for p in st.scene.persons
+                       if st.buffers[p].count and st.buffers[p].last_capture_ns >= newest - self.stale_ns]
+            active = [p for p in present if st.buffers[p].full]
             if not active:
                 continue
             fresh = [p for p in active if st.buffers[p].last_capture_ns > st.used_ns.get(p, 0)]
             if not fresh:
                 continue
-            if len(fresh) < len(active) and now - st.pending_since < self.grace_s:
+            lagging = any(st.buffers[p].last_capture_ns < newest for p in present)
+            if lagging and now - st.pending_since < self.grace_s:
                 continue  # wait a moment for the other person's frame of the same instant
             obs = np.stack([st.buffers[p].window() for p in active])
             capture = max(st.buffers[p].last_capture_ns for p in active)
