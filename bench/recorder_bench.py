@@ -12,7 +12,7 @@ JSON), receive latency (capture → recorder log_time vs capture → bare receiv
 (user+sys seconds per second of run, from /proc) vs the bare subscriber's, throughput, file
 size and bytes per message.
 
-    python bench/recorder_bench.py [--scenes 1,4,16] [--duration 5] [--json OUT]
+    python bench/recorder_bench.py [--scenes 1,4,16] [--duration 5] [--crash-trials 5] [--json OUT]
 """
 
 from __future__ import annotations
@@ -205,6 +205,67 @@ def run_case(scenes: int, duration_s: float, workdir: Path, chunk_ms: float) -> 
     return result
 
 
+def crash_trial(scenes: int, run_s: float, workdir: Path, chunk_ms: float, seed: int) -> dict[str, Any]:
+    """SIGKILL the recorder after ``run_s`` (+ random jitter), recover, and measure the loss.
+
+    ``oldest_lost_age_ms``: how long before the kill the oldest message missing from the
+    recovered file was sent; the recorder's promise is that this stays under ``chunk_ms``.
+    """
+    import yaml
+    import zenoh
+
+    from services.recover import recover
+
+    rng = np.random.default_rng(seed)
+    ns = f"crash{uuid.uuid4().hex[:6]}"
+    listen = _free_port()
+    profile = workdir / f"{ns}.yaml"
+    profile.write_text(yaml.safe_dump({
+        "namespace": ns,
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{_free_port()}"], "connect": [f"tcp/127.0.0.1:{listen}"],
+                  "multicast": False},
+        "scenes": [{"id": "s0", "persons": ["p0", "p1"]}],
+        "services": {"recorder": {"chunk_ms": chunk_ms}},
+    }))
+    out = workdir / f"{ns}.mcap"
+    session = _session(listen=listen)
+    rec = subprocess.Popen([sys.executable, "-m", "services.recorder", "--profile", str(profile), "--out", str(out)],
+                           cwd=REPO, env={**os.environ, "RUST_LOG": "warn"}, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    topics = [keys.skeleton(ns, f"s{s}", p) for s in range(scenes) for p in ("p0", "p1")]
+    pubs = {t: session.declare_publisher(t, congestion_control=zenoh.CongestionControl.BLOCK) for t in topics}
+    while not all(p.matching_status.matching for p in pubs.values()):
+        time.sleep(0.02)
+    joints = rng.normal(size=(22, 3)).astype(np.float32)
+    sent: dict[tuple[str, int], int] = {}
+    stop_at = time.monotonic() + run_s + float(rng.uniform(0, 1 / 30))
+    tick = 0
+    t0 = time.monotonic()
+    while time.monotonic() < stop_at:
+        cap = time.time_ns()
+        for t in topics:
+            parts = t.split("/")
+            pubs[t].put(encode(SkeletonFrame(parts[3], parts[5], "intergen22", joints, cap, tick)))
+            sent[(t, tick)] = time.time_ns()
+        tick += 1
+        wait = t0 + tick / 30 - time.monotonic()
+        if wait > 0:
+            time.sleep(min(wait, max(0.0, stop_at - time.monotonic())))
+    kill_ns = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(timeout=30)
+    session.close()
+    fixed = workdir / f"{ns}.fixed.mcap"
+    result = recover(out, fixed)
+    got = {(m.topic, m.sequence) for m in read_all(fixed)[0] if m.topic in pubs}
+    lost = [sent[k] for k in sent if k not in got]
+    oldest = (kill_ns - min(lost)) / MS if lost else 0.0
+    for f in (out, fixed):
+        f.unlink(missing_ok=True)
+    return {"scenes": scenes, "sent": len(sent), "recovered": len(got), "lost": len(lost),
+            "oldest_lost_age_ms": round(oldest, 2), "recover_summary": result.report.summary()}
+
+
 def print_table(results: list[dict[str, Any]]) -> None:
     hdr = (f"{'scenes':>6} {'msg/s':>7} {'sent':>7} {'recv':>7} {'written':>7} {'dropped':>7} "
            f"{'rec p50':>8} {'rec p99':>8} {'bare p50':>8} {'bare p99':>8} {'p50 x':>6} "
@@ -234,6 +295,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="seconds of publishing per scene count")
     ap.add_argument("--chunk-ms", type=float, default=100.0)
     ap.add_argument("--json", dest="json_out", default=None)
+    ap.add_argument("--crash-trials", type=int, default=0,
+                    help="also SIGKILL the recorder this many times (at 16 scenes' skeletons) and measure the loss")
     args = ap.parse_args()
     counts = [int(x) for x in args.scenes.split(",") if x.strip()]
     if not counts or min(counts) < 1:
@@ -243,10 +306,18 @@ def main() -> None:
         for n in counts:
             print(f"# {n} scene(s) x 30 Hz for {args.duration:g} s ...", flush=True)
             results.append(run_case(n, args.duration, Path(tmp), args.chunk_ms))
+        crashes = [crash_trial(16, 1.5, Path(tmp), args.chunk_ms, seed) for seed in range(args.crash_trials)]
     print_table(results)
+    if crashes:
+        ages = [c["oldest_lost_age_ms"] for c in crashes]
+        print(f"\nSIGKILL trials ({len(crashes)}, 16 scenes x 2 skeletons at 30 Hz, chunk_ms {args.chunk_ms:g}):")
+        for c in crashes:
+            print(f"  sent {c['sent']:>5}  recovered {c['recovered']:>5}  lost {c['lost']:>4}  "
+                  f"oldest lost message sent {c['oldest_lost_age_ms']:>6.1f} ms before the kill")
+        print(f"  max oldest-lost age {max(ages):.1f} ms (budget {args.chunk_ms:g} ms)")
     if args.json_out:
         doc = {"bench": "recorder", "host": platform.node(), "cpus": os.cpu_count(), "python": platform.python_version(),
-               "chunk_ms": args.chunk_ms, "results": results}
+               "chunk_ms": args.chunk_ms, "results": results, "crash_trials": crashes}
         Path(args.json_out).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.json_out}")
 
