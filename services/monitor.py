@@ -45,10 +45,13 @@ class _Stream:
     recent: deque = field(default_factory=lambda: deque(maxlen=2048))  # receive times (ns)
 
     def rate_hz(self, now_ns: int, window_s: float = RATE_WINDOW_S) -> float:
+        """Messages per second over the last ``window_s`` (a stream that stopped decays to 0)."""
         lo = now_ns - int(window_s * 1e9)
         n = sum(1 for t in self.recent if t >= lo)
-        span = min(window_s, max((now_ns - self.first_ns) / 1e9, 1e-9))
-        return n / span if n else 0.0
+        if now_ns - self.first_ns >= window_s * 1e9:
+            return n / window_s
+        # Younger than the window: the mean rate so far (one message says nothing yet).
+        return self.mean_rate_hz()
 
     def mean_rate_hz(self) -> float:
         if self.count < 2 or self.last_ns <= self.first_ns:
