@@ -265,7 +265,10 @@ class _Counter:
 
 def scan(path: str | Path, contents: RecordingContents | None = None,
          report: ScanReport | None = None) -> Iterator[RecordedMessage]:
-    """Yield every readable message of an MCAP file in file order, never raising on bad data.
+    """Yield every readable message of an MCAP file in file order, tolerating bad data.
+
+    Raises :class:`RecordingError` only when the file cannot be opened or is not MCAP at all
+    (bad magic or no complete header); after that, damage ends the read instead of raising.
 
     Schemas, channels, metadata and attachments found on the way are collected in ``contents``;
     ``report`` says how far the read got and why it stopped. Chunk CRCs are validated: a chunk
