@@ -43,8 +43,13 @@ class ExportReport:
     notes: list[str] = field(default_factory=list)
 
 
+_FDS_CACHE: dict[str, bytes] = {}
+
+
 def _fds(descriptor) -> bytes:
-    """Serialised FileDescriptorSet of a message's file and all its dependencies."""
+    """Serialised FileDescriptorSet of a message's file and all its dependencies (cached per type)."""
+    if descriptor.full_name in _FDS_CACHE:
+        return _FDS_CACHE[descriptor.full_name]
     from google.protobuf import descriptor_pb2
 
     fds = descriptor_pb2.FileDescriptorSet()
@@ -59,7 +64,8 @@ def _fds(descriptor) -> bytes:
         fds.file.add().CopyFrom(descriptor_pb2.FileDescriptorProto.FromString(fd.serialized_pb))
 
     add(descriptor.file)
-    return fds.SerializeToString()
+    _FDS_CACHE[descriptor.full_name] = fds.SerializeToString()
+    return _FDS_CACHE[descriptor.full_name]
 
 
 def _stamp(msg, t_ns: int) -> None:
@@ -236,6 +242,9 @@ class FoxgloveExporter:
             index = {l: i for i, l in enumerate(fig.links)}
             rel_pairs = [(p, c, jn) for c, (p, jn) in fig.parent_of.items() if p in index and c in index]
             pts_root = mats[:, :, :3, 3]
+            par = [index[p] for p, _, _ in rel_pairs]
+            chi = [index[c] for _, c, _ in rel_pairs]
+            rels = np.linalg.inv(mats[:, par]) @ mats[:, chi]  # (B, E, 4, 4) parent → child
             person = rt.person()
             centre = np.zeros(3)
             for b, t in enumerate(chosen):
@@ -250,8 +259,8 @@ class FoxgloveExporter:
                 tr0.parent_frame_id, tr0.child_frame_id = WORLD, f"{name}/{fig.links[0]}"
                 tr0.translation.x, tr0.translation.y, tr0.translation.z = map(float, origin)
                 tr0.rotation.x, tr0.rotation.y, tr0.rotation.z, tr0.rotation.w = _quat(world_from_root)
-                for parent, child, _ in rel_pairs:
-                    rel = np.linalg.inv(mats[b, index[parent]]) @ mats[b, index[child]]
+                for e_i, (parent, child, _) in enumerate(rel_pairs):
+                    rel = rels[b, e_i]
                     tr = ft.transforms.add()
                     _stamp(tr.timestamp, t)
                     tr.parent_frame_id, tr.child_frame_id = f"{name}/{parent}", f"{name}/{child}"

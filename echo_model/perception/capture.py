@@ -90,6 +90,9 @@ def open_capture(source: str, cfg: CaptureConfig):
 
     if is_device(source):
         cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
+        # keep at most one frame queued: a deeper driver buffer hands out old frames, and the
+        # capture stamp (taken at grab) would then hide that age from every latency downstream
+        cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
         if cfg.width:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width)
         if cfg.height:

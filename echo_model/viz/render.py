@@ -189,7 +189,10 @@ class Renderer:
         items = []
         for pid in self.persons:
             obs, fut = draw.person_colours(self.slot[pid])
-            items += [draw.LegendItem(f"{pid} observed", obs), draw.LegendItem(f"{pid} forecast", fut)]
+            if pid in st.skeletons:
+                items.append(draw.LegendItem(f"{pid} observed", obs))
+            if any(pid in f.persons for f in st.forecasts.items[-1:]):
+                items.append(draw.LegendItem(f"{pid} forecast", fut))
         if robot_drawn:
             items.append(draw.LegendItem(f"{self.robot_fig.name}" + (f" (as {self.robot_person})" if self.robot_person else ""), draw.ROBOT))
         draw.legend(img, items)
