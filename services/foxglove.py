@@ -109,19 +109,19 @@ _PERSON_RGBA = ((0.1, 0.35, 0.7, 1.0), (0.9, 0.45, 0.1, 1.0), (0.35, 0.35, 0.35,
 _FORECAST_RGBA = ((0.15, 0.75, 0.9, 1.0), (0.85, 0.25, 0.75, 1.0), (0.6, 0.6, 0.6, 1.0), (0.9, 0.5, 0.8, 1.0))
 
 
-class FoxgloveExporter:
-    """Builds the foxglove messages of one timeline (see module docstring for the topics)."""
+def _slots(persons) -> dict[str, int]:
+    return {p: i for i, p in enumerate(sorted(persons))}
 
-    def __init__(self, timeline, robot_search_path=None, tf_rate_hz: float = 30.0) -> None:
+
+class FoxgloveMessages:
+    """Builds foxglove.* messages from ECHO-HRI messages, one at a time (export and live bridge)."""
+
+    def __init__(self) -> None:
         from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
         from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
         self.SceneUpdate, self.FrameTransforms, self.JointStates = SceneUpdate, FrameTransforms, JointStates
-        self.tl = timeline
-        self.robot_search_path = robot_search_path
-        self.tf_rate_hz = tf_rate_hz
-        self.notes: list[str] = []
 
     # ------------------------------------------------------------------ humans
     def _skeleton_entity(self, update, entity_id: str, t_ns: int, joints: np.ndarray, valid, rgba, lifetime_s: float,
@@ -152,81 +152,158 @@ class FoxgloveExporter:
                 q.x, q.y, q.z = map(float, pts[k])
         _colour(line.color, rgba)
 
-    def humans(self, scene) -> list[tuple[str, int, Any]]:
-        out = []
-        slot = {p: i for i, p in enumerate(sorted(set(scene.persons) | {p for f in scene.forecasts.items for p in f.persons}))}
-        topic = f"/foxglove/{scene.scene}/humans"
-        for pid, track in scene.skeletons.items():
-            rgba = _PERSON_RGBA[slot[pid] % len(_PERSON_RGBA)]
-            for t, pose in zip(track.times, track.items):
-                u = self.SceneUpdate()
-                self._skeleton_entity(u, f"{scene.scene}/{pid}/observed", t, pose.joints, pose.valid, rgba, SKELETON_LIFETIME_S)
-                out.append((topic, t, u))
-        ftopic = f"/foxglove/{scene.scene}/forecast"
-        for t, fc in zip(scene.forecasts.times, scene.forecasts.items):
-            u = self.SceneUpdate()
-            h = fc.joints.shape[1]
-            steps = sorted({int(round(k)) for k in np.linspace(h / FORECAST_STEPS, h, FORECAST_STEPS)} - {0})
-            for pi, pid in enumerate(fc.persons):
-                r, g, b, _ = _FORECAST_RGBA[slot[pid] % len(_FORECAST_RGBA)]
-                for k in steps:
-                    alpha = 1.0 - 0.75 * (k - 1) / max(h - 1, 1)
-                    self._skeleton_entity(u, f"{scene.scene}/{pid}/forecast/{k}", t, fc.joints[pi, k - 1], None,
-                                          (r, g, b, alpha), SKELETON_LIFETIME_S, spheres=False)
-                e = u.entities.add()
-                _stamp(e.timestamp, t)
-                e.frame_id, e.id = WORLD, f"{scene.scene}/{pid}/forecast/paths"
-                e.lifetime.FromNanoseconds(int(SKELETON_LIFETIME_S * 1e9))
-                from protocol.layouts import J
+    def skeleton(self, scene: str, person: str, t_ns: int, joints: np.ndarray, valid, slot: int) -> tuple[str, Any]:
+        u = self.SceneUpdate()
+        self._skeleton_entity(u, f"{scene}/{person}/observed", t_ns, joints, valid,
+                              _PERSON_RGBA[slot % len(_PERSON_RGBA)], SKELETON_LIFETIME_S)
+        return f"/foxglove/{scene}/humans", u
 
-                for j in (J["l_wrist"], J["r_wrist"], J["head"]):
-                    line = e.lines.add()
-                    line.type = 0  # LINE_STRIP
-                    line.thickness = 0.01
-                    line.pose.orientation.w = 1.0
-                    for k, p in enumerate(_z_up(fc.joints[pi, :, j])):
-                        q = line.points.add()
-                        q.x, q.y, q.z = map(float, p)
-                        c = line.colors.add()
-                        _colour(c, (r, g, b, 1.0 - 0.75 * k / max(h - 1, 1)))
-            out.append((ftopic, t, u))
-        itopic = f"/foxglove/{scene.scene}/intent"
-        for t, intent in zip(scene.intents.times, scene.intents.items):
+    def forecast(self, fc, t_ns: int, slots: dict[str, int]) -> tuple[str, Any]:
+        from protocol.layouts import J
+
+        u = self.SceneUpdate()
+        h = fc.joints.shape[1]
+        steps = sorted({int(round(k)) for k in np.linspace(h / FORECAST_STEPS, h, FORECAST_STEPS)} - {0})
+        for pi, pid in enumerate(fc.persons):
+            r, g, b, _ = _FORECAST_RGBA[slots.get(pid, pi) % len(_FORECAST_RGBA)]
+            for k in steps:
+                alpha = 1.0 - 0.75 * (k - 1) / max(h - 1, 1)
+                self._skeleton_entity(u, f"{fc.scene}/{pid}/forecast/{k}", t_ns, fc.joints[pi, k - 1], None,
+                                      (r, g, b, alpha), SKELETON_LIFETIME_S, spheres=False)
+            e = u.entities.add()
+            _stamp(e.timestamp, t_ns)
+            e.frame_id, e.id = WORLD, f"{fc.scene}/{pid}/forecast/paths"
+            e.lifetime.FromNanoseconds(int(SKELETON_LIFETIME_S * 1e9))
+            for j in (J["l_wrist"], J["r_wrist"], J["head"]):
+                line = e.lines.add()
+                line.type = 0  # LINE_STRIP
+                line.thickness = 0.01
+                line.pose.orientation.w = 1.0
+                for k, p in enumerate(_z_up(fc.joints[pi, :, j])):
+                    q = line.points.add()
+                    q.x, q.y, q.z = map(float, p)
+                    c = line.colors.add()
+                    _colour(c, (r, g, b, 1.0 - 0.75 * k / max(h - 1, 1)))
+        return f"/foxglove/{fc.scene}/forecast", u
+
+    def intent(self, intent, t_ns: int) -> tuple[str, Any]:
+        u = self.SceneUpdate()
+        e = u.entities.add()
+        _stamp(e.timestamp, t_ns)
+        e.frame_id, e.id = WORLD, f"{intent.scene}/intent"
+        txt = e.texts.add()
+        txt.pose.position.z = 2.1
+        txt.pose.orientation.w = 1.0
+        txt.billboard, txt.scale_invariant, txt.font_size = True, True, 18.0
+        txt.text = intent.text or "(no intent)"
+        _colour(txt.color, (0.1, 0.1, 0.1, 1.0))
+        return f"/foxglove/{intent.scene}/intent", u
+
+    # ------------------------------------------------------------------ robots
+    def joint_states(self, cmd, t_ns: int) -> tuple[str, Any]:
+        js = self.JointStates()
+        _stamp(js.timestamp, t_ns)
+        for n, p, v, a in zip(cmd.joint_names, cmd.positions, cmd.velocities, cmd.accelerations):
+            j = js.joints.add()
+            j.name, j.position, j.velocity, j.acceleration = n, float(p), float(v), float(a)
+        return f"/foxglove/robot/{cmd.robot}/joints", js
+
+    def robot_frames(self, fig, times: list[int], q: np.ndarray, bases: list[tuple[np.ndarray, np.ndarray]]
+                     ) -> list[tuple[str, int, Any]]:
+        """/tf and the link drawing for joint vectors q (B, J) at `times`, standing at `bases`."""
+        name = fig.name
+        mats = fig.link_matrices(q)  # (B, L, 4, 4) in the root frame
+        index = {l: i for i, l in enumerate(fig.links)}
+        rel_pairs = [(p, c) for c, (p, _) in fig.parent_of.items() if p in index and c in index]
+        pts_root = mats[:, :, :3, 3]
+        par = [index[p] for p, _ in rel_pairs]
+        chi = [index[c] for _, c in rel_pairs]
+        rels = np.linalg.inv(mats[:, par]) @ mats[:, chi]  # (B, E, 4, 4) parent → child
+        out = []
+        for b, t in enumerate(times):
+            pos, rot = bases[b]
+            world_from_root = Y_UP_TO_Z_UP @ rot @ fig.root_to_body
+            origin = Y_UP_TO_Z_UP @ (pos + np.array([0.0, fig.floor_lift, 0.0]))
+            ft = self.FrameTransforms()
+            tr0 = ft.transforms.add()
+            _stamp(tr0.timestamp, t)
+            tr0.parent_frame_id, tr0.child_frame_id = WORLD, f"{name}/{fig.links[0]}"
+            tr0.translation.x, tr0.translation.y, tr0.translation.z = map(float, origin)
+            tr0.rotation.x, tr0.rotation.y, tr0.rotation.z, tr0.rotation.w = _quat(world_from_root)
+            for e_i, (parent, child) in enumerate(rel_pairs):
+                rel = rels[b, e_i]
+                tr = ft.transforms.add()
+                _stamp(tr.timestamp, t)
+                tr.parent_frame_id, tr.child_frame_id = f"{name}/{parent}", f"{name}/{child}"
+                tr.translation.x, tr.translation.y, tr.translation.z = map(float, rel[:3, 3])
+                tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = _quat(rel[:3, :3])
+            out.append(("/tf", t, ft))
             u = self.SceneUpdate()
             e = u.entities.add()
             _stamp(e.timestamp, t)
-            e.frame_id, e.id = WORLD, f"{scene.scene}/intent"
-            txt = e.texts.add()
-            txt.pose.position.z = 2.1
-            txt.pose.orientation.w = 1.0
-            txt.billboard, txt.scale_invariant, txt.font_size = True, True, 18.0
-            txt.text = intent.text or "(no intent)"
-            _colour(txt.color, (0.1, 0.1, 0.1, 1.0))
-            out.append((itopic, t, u))
+            e.frame_id, e.id = f"{name}/{fig.links[0]}", f"robot/{name}"
+            e.frame_locked = True
+            line = e.lines.add()
+            line.type = 2
+            line.thickness = 0.015
+            line.pose.orientation.w = 1.0
+            for a, c in fig.edges:
+                for k in (a, c):
+                    p = line.points.add()
+                    p.x, p.y, p.z = map(float, pts_root[b, k])
+            _colour(line.color, (0.2, 0.6, 0.15, 1.0))
+            out.append((f"/foxglove/robot/{name}/links", t, u))
         return out
 
-    # ------------------------------------------------------------------ robots
+
+def load_figure(name: str, search_path, notes: list[str]):
+    """The robot's FK link drawing, or None (with a note) where its URDF cannot be had."""
+    from echo_model.viz.robot import RobotFigure
+
+    try:
+        return RobotFigure.load(name, search_path)
+    except Exception as exc:  # no URDF here: joint states still exported, no tf/links
+        notes.append(f"robot {name}: no /tf or link drawing ({exc})")
+        log.warning("%s", notes[-1])
+        return None
+
+
+class FoxgloveExporter:
+    """All foxglove messages of one timeline (see module docstring for the topics)."""
+
+    def __init__(self, timeline, robot_search_path=None, tf_rate_hz: float = 30.0) -> None:
+        self.fm = FoxgloveMessages()
+        self.tl = timeline
+        self.robot_search_path = robot_search_path
+        self.tf_rate_hz = tf_rate_hz
+        self.notes: list[str] = []
+
+    def humans(self, scene) -> list[tuple[str, int, Any]]:
+        out = []
+        slots = _slots(set(scene.persons) | {p for f in scene.forecasts.items for p in f.persons})
+        for pid, track in scene.skeletons.items():
+            for t, pose in zip(track.times, track.items):
+                topic, u = self.fm.skeleton(scene.scene, pid, t, pose.joints, pose.valid, slots[pid])
+                out.append((topic, t, u))
+        for t, fc in zip(scene.forecasts.times, scene.forecasts.items):
+            topic, u = self.fm.forecast(fc, t, slots)
+            out.append((topic, t, u))
+        for t, intent in zip(scene.intents.times, scene.intents.items):
+            topic, u = self.fm.intent(intent, t)
+            out.append((topic, t, u))
+        return out
+
     def robots(self, scene) -> list[tuple[str, int, Any]]:
-        from echo_model.viz.robot import RobotFigure, base_pose
+        from echo_model.viz.robot import base_pose
 
         out = []
         for name, rt in sorted(self.tl.robots.items()):
-            jt = f"/foxglove/robot/{name}/joints"
             for t, cmd in zip(rt.commands.times, rt.commands.items):
-                js = self.JointStates()
-                _stamp(js.timestamp, t)
-                for n, p, v, a in zip(cmd.joint_names, cmd.positions, cmd.velocities, cmd.accelerations):
-                    j = js.joints.add()
-                    j.name, j.position, j.velocity, j.acceleration = n, float(p), float(v), float(a)
-                out.append((jt, t, js))
-            try:
-                fig = RobotFigure.load(name, self.robot_search_path)
-            except Exception as exc:  # no URDF here: joint states still exported, no tf/links
-                self.notes.append(f"robot {name}: no /tf or link drawing ({exc})")
-                log.warning("%s", self.notes[-1])
-                continue
+                topic, js = self.fm.joint_states(cmd, t)
+                out.append((topic, t, js))
+            fig = load_figure(name, self.robot_search_path, self.notes)
             times = rt.commands.times or rt.targets.times
-            if not times:
+            if fig is None or not times:
                 continue
             if list(rt.joint_names() or []) != list(fig.joint_names):
                 self.notes.append(f"robot {name}: recorded joints differ from the model's; no /tf")
@@ -238,50 +315,15 @@ class FoxgloveExporter:
                     chosen.append(t)
                     last = t
             q = np.stack([rt.positions_at(t) for t in chosen])
-            mats = fig.link_matrices(q)  # (B, L, 4, 4) in the root frame
-            index = {l: i for i, l in enumerate(fig.links)}
-            rel_pairs = [(p, c, jn) for c, (p, jn) in fig.parent_of.items() if p in index and c in index]
-            pts_root = mats[:, :, :3, 3]
-            par = [index[p] for p, _, _ in rel_pairs]
-            chi = [index[c] for _, c, _ in rel_pairs]
-            rels = np.linalg.inv(mats[:, par]) @ mats[:, chi]  # (B, E, 4, 4) parent → child
-            person = rt.person()
-            centre = np.zeros(3)
-            for b, t in enumerate(chosen):
-                observed = {pid: tr.at(t)[1].joints for pid, tr in scene.skeletons.items()
-                            if tr.at(t) is not None and t - tr.at(t)[0] <= SKELETON_LIFETIME_S * 1e9}
-                pos, rot = base_pose(observed, person, centre)
-                world_from_root = Y_UP_TO_Z_UP @ rot @ fig.root_to_body
-                origin = Y_UP_TO_Z_UP @ (pos + np.array([0.0, fig.floor_lift, 0.0]))
-                ft = self.FrameTransforms()
-                tr0 = ft.transforms.add()
-                _stamp(tr0.timestamp, t)
-                tr0.parent_frame_id, tr0.child_frame_id = WORLD, f"{name}/{fig.links[0]}"
-                tr0.translation.x, tr0.translation.y, tr0.translation.z = map(float, origin)
-                tr0.rotation.x, tr0.rotation.y, tr0.rotation.z, tr0.rotation.w = _quat(world_from_root)
-                for e_i, (parent, child, _) in enumerate(rel_pairs):
-                    rel = rels[b, e_i]
-                    tr = ft.transforms.add()
-                    _stamp(tr.timestamp, t)
-                    tr.parent_frame_id, tr.child_frame_id = f"{name}/{parent}", f"{name}/{child}"
-                    tr.translation.x, tr.translation.y, tr.translation.z = map(float, rel[:3, 3])
-                    tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = _quat(rel[:3, :3])
-                out.append(("/tf", t, ft))
-                u = self.SceneUpdate()
-                e = u.entities.add()
-                _stamp(e.timestamp, t)
-                e.frame_id, e.id = f"{name}/{fig.links[0]}", f"robot/{name}"
-                e.frame_locked = True
-                line = e.lines.add()
-                line.type = 2
-                line.thickness = 0.015
-                line.pose.orientation.w = 1.0
-                for a, c in fig.edges:
-                    for k in (a, c):
-                        p = line.points.add()
-                        p.x, p.y, p.z = map(float, pts_root[b, k])
-                _colour(line.color, (0.2, 0.6, 0.15, 1.0))
-                out.append((f"/foxglove/robot/{name}/links", t, u))
+            bases = []
+            for t in chosen:
+                observed = {}
+                for pid, tr in scene.skeletons.items():
+                    hit = tr.at(t)
+                    if hit is not None and t - hit[0] <= SKELETON_LIFETIME_S * 1e9:
+                        observed[pid] = hit[1].joints
+                bases.append(base_pose(observed, rt.person(), np.zeros(3)))
+            out += self.fm.robot_frames(fig, chosen, q, bases)
         return out
 
 
