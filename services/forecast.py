@@ -56,7 +56,8 @@ class SceneState:
     scene: Scene
     buffers: dict[str, RingBuffer]
     used_ns: dict[str, int] = field(default_factory=dict)  # capture time used by the last forecast
-    pending_since: float | None = None  # monotonic time of the first frame not yet forecast
+    pending_since: float | None = None  # arrival (monotonic) of the scene's newest frame, until forecast
+    newest_ns: int = 0  # capture time of the scene's newest frame
     intent: str = ""
     seq: int = 0
 
@@ -95,7 +96,10 @@ class Scheduler:
         if capture_ns <= buf.last_capture_ns:
             return "out_of_order"
         buf.push(joints, capture_ns, seq)
-        if st.pending_since is None:
+        if capture_ns > st.newest_ns or st.pending_since is None:
+            # The grace for lagging persons runs from the arrival of the newest instant, not of
+            # an older frame: a loop delayed by a long inference must not skip the wait.
+            st.newest_ns = max(st.newest_ns, capture_ns)
             st.pending_since = time.monotonic() if now is None else now
         return None
 
@@ -197,7 +201,7 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
             msg = Forecast(scene=job.scene, persons=job.persons, fps=forecaster.fps, joints=pred,
                            model_id=forecaster.model_id, input_capture_time_ns=job.input_capture_ns, seq=job.seq,
                            intent=job.intent,
-                           timings_ms={"wait": (start_ns - job.input_capture_ns) / 1e6, "inference": ms,
+                           timings_ms={"wait": max(0.0, (start_ns - job.input_capture_ns) / 1e6), "inference": ms,
                                        "batch": float(batch)},
                            published_time_ns=now)
             svc.publish(keys.forecast(svc.ns, job.scene), msg)

@@ -55,3 +55,16 @@ def profile_factory(tmp_path: Path, namespace: str, zenoh_port: int):
         return write_profile(tmp_path, namespace, zenoh_port, services, name=f"profile{next(counter)}.yaml", **sections)
 
     return make
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoints(tmp_path_factory):
+    """(echo, retarget) checkpoint paths: real small networks, made once per test session."""
+    from helpers import tiny_echo_checkpoint, tiny_retarget_checkpoint
+
+    d = tmp_path_factory.mktemp("tiny_ckpt")
+    try:
+        rt = tiny_retarget_checkpoint(d / "retarget_tiago.pt", "tiago_dual")
+    except Exception as exc:  # no tiago_dual URDF in ../shared/robots nor example-robot-data
+        pytest.skip(f"tiago_dual robot model unavailable: {exc}")
+    return tiny_echo_checkpoint(d / "echo.pt"), rt
