@@ -323,6 +323,12 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
     chunk_ms = float(getattr(cfg, "chunk_ms", 100.0))
     compression = str(getattr(cfg, "compression", "lz4"))
     queue_size = int(getattr(cfg, "queue_size", DEFAULT_QUEUE_SIZE))
+    if compression not in ("lz4", "zstd", "none") or queue_size < 1:
+        from services.profile import ProfileError
+
+        if queue_size < 1:
+            raise ProfileError(profile.path, f"services.{name}.queue_size", f"an integer >= 1, got {queue_size}")
+        raise ProfileError(profile.path, f"services.{name}.compression", f"lz4, zstd or none, got {compression!r}")
     path = unique_path(output_path(template, profile.namespace, name))
     svc = Service(name, profile)
     svc.start()
