@@ -19,6 +19,7 @@ zenoh-free (``play`` takes a publish callable); ``run`` wires it to a zenoh sess
 from __future__ import annotations
 
 import fnmatch
+from collections import deque
 import logging
 import math
 import threading
@@ -65,7 +66,7 @@ class ReplayReport:
     passes: int = 0
     published: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
-    lateness_ms: list[float] = field(default_factory=list, repr=False)
+    lateness_ms: deque = field(default_factory=lambda: deque(maxlen=100_000), repr=False)  # bounded for --loop
     scan: ScanReport | None = None
     stopped: bool = False
 
@@ -209,7 +210,12 @@ def play(path: str | Path, options: ReplayOptions, publish: Callable[[str, bytes
             topic = remap_namespace(msg.topic, options.namespace)
             data = msg.data
             if options.restamp:
-                data = _restamp(msg.topic, data, wall_offset + loop_offset)
+                try:
+                    data = _restamp(msg.topic, data, wall_offset + loop_offset)
+                except ValueError as exc:  # ProtocolError: a payload the codec rejects cannot be restamped
+                    reason = f"undecodable, not restamped ({exc.__class__.__name__})"
+                    report.skipped[reason] = report.skipped.get(reason, 0) + 1
+                    continue
             publish(topic, data)
             report.published[topic] = report.published.get(topic, 0) + 1
             last_log = log_t
@@ -221,7 +227,7 @@ def play(path: str | Path, options: ReplayOptions, publish: Callable[[str, bytes
             break
         if options.max_loops is not None and report.passes >= options.max_loops:
             break
-        # Next pass starts one median frame gap after this one ended.
+        # Next pass starts one mean message gap after this one ended.
         gap = _typical_gap(contents, scan_report)
         loop_offset = last_log + gap - first_of_pass
     return report
