@@ -53,7 +53,10 @@ class Checkpoint:
         """A model with these weights, in eval mode."""
         _, model_cls = MODEL_KINDS[self.kind]
         model = model_cls(self.config)
-        model.load_state_dict(self.state_dict)
+        try:
+            model.load_state_dict(self.state_dict)
+        except RuntimeError as exc:
+            raise CheckpointError(f"{self.kind} checkpoint does not match its config: {exc}") from None
         return model.to(device).eval()
 
 

@@ -105,17 +105,19 @@ def echo_loss(
 ) -> tuple[Tensor, dict[str, float]]:
     """Weighted sum of L_ind, L_soc, L_int, L_bone; returns (total, per-term floats).
 
-    For single-person input there is no social refinement: L_soc scores the (identical)
-    individual forecast only if L_ind is disabled, so the person is never scored twice.
+    Without social refinement (single-person input, or a model whose ``pred`` *is* its
+    ``ind``) the one forecast is scored once, by L_soc (by L_ind if L_soc is off); L_int
+    still applies to two-person forecasts.
     """
     pred, ind = out["pred"], out["ind"]
     terms: dict[str, Tensor] = {}
-    social = pred.shape[1] == 2
+    # No refinement ran (one person, or a single-person baseline): one forecast, scored once.
+    social = pred.shape[1] == 2 and pred is not ind
     if weights.ind > 0 and (social or weights.soc == 0):
         terms["ind"] = pose_mse(ind, fut, fut_valid, weights.filled)
     if weights.soc > 0 and (social or "ind" not in terms):
         terms["soc"] = pose_mse(pred, fut, fut_valid, weights.filled)
-    if weights.int > 0 and social:
+    if weights.int > 0 and pred.shape[1] == 2:
         terms["int"] = interaction_loss(pred, fut, fut_valid)
     if weights.bone > 0:
         terms["bone"] = bone_loss(pred, obs, obs_valid, fut_valid)

@@ -49,6 +49,7 @@ class EchoConfig:
     residual_last_pose: bool = True  # False = "no residual to the last observed pose"
     use_l_ind: bool = True           # False = "no L_ind" (read by the trainer's loss)
     person_frame: bool = True        # work in person 0's frame (invariance to the scene pose)
+    center_persons: bool = True      # encode each person's poses about its own last pelvis (+ a root token term)
 
     @property
     def window(self) -> int:
@@ -237,6 +238,8 @@ class EchoModel(nn.Module):
             self.no_intent = nn.Parameter(torch.randn(d) * 0.02)
         if c.use_dct:
             self.register_buffer("dct", dct_matrix(c.window), persistent=False)
+        if c.center_persons:
+            self.root_emb = nn.Linear(3, d)
         layer = nn.TransformerEncoderLayer(
             d, c.n_heads, c.ff_mult * d, c.dropout, activation="gelu", batch_first=True, norm_first=True
         )
@@ -262,10 +265,16 @@ class EchoModel(nn.Module):
             x = obs
         last = x[:, :, -1:]  # (B, P, 1, J, 3)
         padded = torch.cat([x, last.expand(-1, -1, c.horizon, -1, -1)], dim=2)  # (B, P, T, J, 3)
+        extra = self.person_emb[:p, None]
+        if c.center_persons:
+            # Both persons' poses look alike to the encoder; where each stands (in person 0's
+            # frame) enters as one embedding per person, so the social module still knows it.
+            root = last[:, :, :, PELVIS]  # (B, P, 1, 3)
+            padded = padded - root[:, :, :, None]
+            extra = extra + self.root_emb(root)
         if c.use_dct:
             padded = torch.einsum("kt,bptjc->bpkjc", self.dct, padded)
-
-        tokens = self.encoder(padded) + self.time_emb + self.person_emb[:p, None]  # (B, P, T, D)
+        tokens = self.encoder(padded) + self.time_emb + extra  # (B, P, T, D)
         tokens = tokens.reshape(b * p, c.window, -1)
         if c.use_text:
             tokens = torch.cat([self._text_token(b, p, text_emb, has_text, tokens), tokens], dim=1)

@@ -112,3 +112,14 @@ def test_echo_loss_weights_and_terms():
     assert set(single) == {"soc", "bone"}
     with pytest.raises(ValueError, match="zero"):
         echo_loss(out, fut, fv, obs, ov, LossWeights(0, 0, 0, 0))
+
+
+def test_single_forecast_models_are_scored_once():
+    """A baseline whose pred *is* its ind (MLP) gets one pose term, plus L_int for dyads."""
+    fut = torch.zeros(1, 2, 2, 22, 3)
+    pred = fut + 0.1
+    v = torch.ones(1, 2, 2, 22, dtype=torch.bool)
+    ov = torch.ones(1, 2, 3, 22, dtype=torch.bool)
+    _, terms = echo_loss({"pred": pred, "ind": pred}, fut, v, torch.zeros(1, 2, 3, 22, 3), ov, LossWeights())
+    assert set(terms) == {"soc", "int", "bone"}
+    assert terms["soc"] == pytest.approx(0.03, rel=1e-5)
