@@ -331,9 +331,11 @@ class Service:
         def on_sample(sample: Any) -> None:
             k = str(sample.key_expr)
             try:
-                kind = keys.parse(k).kind
+                parsed = keys.parse(k)
+                kind = parsed.kind
                 target = cls or MESSAGE_FOR_KIND[kind]
                 msg = decode(target, sample.payload.to_bytes())
+                check_key_matches(parsed, msg)
             except ProtocolError as exc:
                 self._reject(k, exc)
                 return
@@ -448,6 +450,17 @@ class Service:
                     self.log.exception("stats publish failed")
         finally:
             _quiet(pub.undeclare)
+
+
+def check_key_matches(parsed: keys.ParsedKey, msg: Any) -> None:
+    """ProtocolError("key.<name>") when a message names another scene/person/robot/service than
+    the key it arrived on. Why: stages route by key but act on the payload's names, so a forecast
+    of scene B put on scene A's key would otherwise drive scene A's robot."""
+    for name in ("scene", "person", "robot", "service"):
+        want = getattr(parsed, name)
+        have = getattr(msg, name, want)
+        if want is not None and have != want:
+            raise ProtocolError(f"key.{name}", f"payload {name} {have!r} does not match the key's {want!r}")
 
 
 def _kind_of(key: str) -> str:
