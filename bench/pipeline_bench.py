@@ -1,0 +1,328 @@
+"""Live pipeline benchmark: end-to-end latency at 30 Hz and forecast scale-out with batching.
+
+Part 1 — one dyad at 30 Hz, every service its own process (router, ingest, forecast, retarget,
+smooth when installed) on this host: latency from a frame's capture to the first message of each
+stage that uses it (forecast, target, smoothed command), measured at a bench subscriber with the
+host clock. In the same run a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
+receives it, peer-to-peer) gives the floor.
+
+Part 2 — N concurrent two-person scenes at 30 Hz into one forecast worker: capture→forecast p99 and
+the forecast rate per N. "Keeps up" = every scene forecast at ≥ 95 % of 30 Hz and p99 below one
+frame period (33.3 ms); the table says where that stops.
+
+    python bench/pipeline_bench.py [--json OUT] [--checkpoint P] [--retarget-checkpoint P] [--tiny]
+        [--seconds S] [--scales 1,8,16,32,48,64]
+
+``--tiny`` uses small untrained networks (same code path, smaller model) when the shipped weights
+are missing; the table says which model ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def peer(endpoint: str) -> Any:
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(cfg)
+
+
+def spawn(args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", "from services.cli import main; main()", *args], cwd=REPO,
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def summary(ms: list[float]) -> dict[str, float | int | None]:
+    if not ms:
+        return {"p50": None, "p99": None, "max": None, "count": 0}
+    a = np.asarray(ms)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
+            "max": round(float(a.max()), 3), "count": int(a.size)}
+
+
+def wait_health(session: Any, ns: str, names: set[str], timeout: float) -> None:
+    from protocol import keys
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in session.liveliness().get(keys.all_health(ns), timeout=1.0)
+                 if r.ok is not None}
+        if names <= alive:
+            return
+        time.sleep(0.2)
+    raise RuntimeError(f"services {sorted(names)} not all up after {timeout:.0f} s")
+
+
+# ----------------------------------------------------------------------------- bare hop
+
+
+HOP_KEY = "echo/bench_hop/{}/ping"
+
+
+def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
+    """Child process: record receive − send (ns in the payload) for ``seconds``."""
+    s = peer(endpoint)
+    lat: list[float] = []
+    sub = s.declare_subscriber(key, lambda smp: lat.append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6))
+    Path(out + ".ready").write_text("1")
+    time.sleep(seconds)
+    sub.undeclare()
+    s.close()
+    Path(out).write_text(json.dumps(lat))
+
+
+def run_hop(endpoint: str, seconds: float, tmp: Path) -> tuple[threading.Thread, Path]:
+    key = HOP_KEY.format(uuid.uuid4().hex[:8])
+    out = tmp / "hop.json"
+    proc = subprocess.Popen([sys.executable, __file__, "--hop-receiver", endpoint, key, str(seconds + 2), str(out)],
+                            cwd=REPO)
+
+    def sender() -> None:
+        s = peer(endpoint)
+        pub = s.declare_publisher(key)
+        deadline = time.monotonic() + 30
+        while not Path(str(out) + ".ready").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t_end = time.monotonic() + seconds
+        nxt = time.monotonic()
+        while time.monotonic() < t_end:
+            pub.put(str(time.time_ns()).encode())
+            nxt += 1 / 30
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        s.close()
+        proc.wait(30)
+
+    th = threading.Thread(target=sender, daemon=True)
+    th.start()
+    return th, out
+
+
+# ----------------------------------------------------------------------------- part 1
+
+
+def write_profile(tmp: Path, ns: str, port: int, services: dict, scenes: Any) -> Path:
+    raw = {"namespace": ns,
+           "zenoh": {"mode": "peer", "router": f"tcp/127.0.0.1:{port}", "listen": ["tcp/127.0.0.1:0"], "multicast": False},
+           "scenes": scenes, "robot": {"name": "tiago_dual", "stands_in_for": "p1"}, "services": services}
+    path = tmp / f"{ns}.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
+    import importlib.util
+
+    from protocol import keys
+    from protocol.codec import MESSAGE_FOR_KIND, decode
+
+    have_smooth = importlib.util.find_spec("services.smooth") is not None
+    port, ns = free_port(), f"bench{uuid.uuid4().hex[:8]}"
+    services = {"router": {}, "ingest": {"source": "synthetic?n=12&seed=5&duration=6", "rate_hz": 30},
+                "forecast": {"checkpoint": ckpt}, "retarget": {"checkpoint": rt_ckpt}}
+    if have_smooth:
+        services["smooth"] = {"rate_hz": 200, "stale_after_ms": 300}
+    profile = write_profile(tmp, ns, port, services, [{"id": "s0", "persons": ["p0", "p1"]}])
+    procs = [spawn(["run", "router", "--profile", str(profile)], tmp / "router.log")]
+    time.sleep(0.5)
+    procs += [spawn(["run", n, "--profile", str(profile)], tmp / f"{n}.log") for n in services if n != "router"]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = peer(endpoint)
+    first: dict[str, dict[int, int]] = {"skeleton": {}, "forecast": {}, "target": {}, "command": {}}
+    lock = threading.Lock()
+
+    def on(sample: Any) -> None:
+        t = time.time_ns()
+        k = str(sample.key_expr)
+        kind = keys.parse(k).kind
+        msg = decode(MESSAGE_FOR_KIND[kind], sample.payload.to_bytes())
+        cap = msg.capture_time_ns if kind == "skeleton" else msg.input_capture_time_ns
+        with lock:
+            first[kind].setdefault(cap, t)
+
+    subs = [session.declare_subscriber(k, on) for k in
+            (keys.all_skeletons(ns), keys.all_forecasts(ns), keys.robot_target(ns, "tiago_dual"),
+             keys.robot_command(ns, "tiago_dual"))]
+    try:
+        wait_health(session, ns, set(services), 120)
+        time.sleep(2.0)  # warm-up: first inferences, routes
+        with lock:
+            for d in first.values():
+                d.clear()
+        hop_thread, hop_out = run_hop(endpoint, args.seconds, tmp)
+        time.sleep(args.seconds)
+        hop_thread.join(60)
+        with lock:
+            snap = {k: dict(v) for k, v in first.items()}
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        stop(procs[1:])
+        stop(procs[:1])
+    res = {"smooth_installed": have_smooth, "seconds": args.seconds}
+    for kind in ("skeleton", "forecast", "target", "command"):
+        res[f"capture_to_{kind}"] = summary([(t - c) / 1e6 for c, t in snap[kind].items()])
+    res["inputs"] = len(snap["skeleton"])
+    res["bare_zenoh_hop"] = summary(json.loads(hop_out.read_text()) if hop_out.exists() else [])
+    return res
+
+
+# ----------------------------------------------------------------------------- part 2
+
+
+def part2(args: argparse.Namespace, ckpt: str, tmp: Path) -> list[dict]:
+    from protocol import keys
+    from protocol.codec import decode
+    from protocol.messages import Forecast
+
+    rows = []
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    ns0 = f"benchs{uuid.uuid4().hex[:6]}"
+    router_profile = write_profile(tmp, ns0, port, {"router": {}}, [{"id": "s0", "persons": ["p0", "p1"]}])
+    router = spawn(["run", "router", "--profile", str(router_profile)], tmp / "router2.log")
+    time.sleep(0.5)
+    session = peer(endpoint)
+    try:
+        for n in args.scales:
+            ns = f"{ns0}n{n}"
+            services = {"ingest": {"source": "synthetic?n=16&seed=2&duration=6", "rate_hz": 30},
+                        "forecast": {"checkpoint": ckpt, "max_batch": 256}}
+            profile = write_profile(tmp, ns, port, services, {"count": n, "persons": ["p0", "p1"]})
+            lat: list[float] = []
+            batches: list[float] = []
+            counts: dict[str, int] = {}
+            lock = threading.Lock()
+            measuring = threading.Event()
+
+            def on(sample: Any) -> None:
+                t = time.time_ns()
+                if not measuring.is_set():
+                    return
+                f = decode(Forecast, sample.payload.to_bytes())
+                with lock:
+                    lat.append((t - f.input_capture_time_ns) / 1e6)
+                    batches.append(f.timings_ms.get("batch", 1.0))
+                    counts[f.scene] = counts.get(f.scene, 0) + 1
+
+            sub = session.declare_subscriber(keys.all_forecasts(ns), on)
+            procs = [spawn(["run", s, "--profile", str(profile)], tmp / f"{s}{n}.log") for s in services]
+            try:
+                wait_health(session, ns, set(services), 120)
+                time.sleep(3.0)
+                measuring.set()
+                time.sleep(args.seconds)
+                measuring.clear()
+            finally:
+                stop(procs)
+                sub.undeclare()
+            rate = sum(counts.values()) / args.seconds / n
+            s = summary(lat)
+            row = {"scenes": n, "forecast_rate_hz_per_scene": round(rate, 2), "capture_to_forecast": s,
+                   "mean_batch": round(float(np.mean(batches)), 2) if batches else None,
+                   "scenes_seen": len(counts)}
+            row["keeps_up"] = bool(s["p99"] is not None and s["p99"] < 1000 / 30 and rate >= 0.95 * 30 and len(counts) == n)
+            rows.append(row)
+            print(f"  scenes {n:>3}: {rate:5.1f} Hz/scene, p50 {s['p50']} ms, p99 {s['p99']} ms, "
+                  f"mean batch {row['mean_batch']}, keeps up: {row['keeps_up']}", flush=True)
+    finally:
+        session.close()
+        stop([router])
+    return rows
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--hop-receiver":
+        hop_receiver(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5])
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--checkpoint", default="default", help="ECHO checkpoint (default: shipped weights)")
+    ap.add_argument("--retarget-checkpoint", default="default")
+    ap.add_argument("--tiny", action="store_true", help="small untrained networks (when no shipped weights)")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--scales", default="1,8,16,32,48,64")
+    ap.add_argument("--skip-scale", action="store_true")
+    args = ap.parse_args()
+    args.scales = [int(x) for x in args.scales.split(",") if x]
+    tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_"))
+    ckpt, rt_ckpt = args.checkpoint, args.retarget_checkpoint
+    if args.tiny:
+        sys.path.insert(0, str(REPO / "tests"))
+        from helpers import tiny_echo_checkpoint, tiny_retarget_checkpoint
+
+        ckpt = str(tiny_echo_checkpoint(tmp / "echo_tiny.pt"))
+        rt_ckpt = str(tiny_retarget_checkpoint(tmp / "rt_tiny.pt"))
+    load0 = os.getloadavg()
+    print(f"pipeline bench: checkpoint={ckpt} retarget={rt_ckpt} cores={os.cpu_count()} "
+          f"load average {load0[0]:.1f} (logs in {tmp})", flush=True)
+    p1 = part1(args, ckpt, rt_ckpt, tmp)
+    print("\nPart 1 — one dyad at 30 Hz, all services (ms, capture → first message using it, at a subscriber)")
+    print(f"{'stage':<22} {'p50':>8} {'p99':>8} {'max':>8} {'count':>6}")
+    for k in ("bare_zenoh_hop", "capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command"):
+        s = p1[k]
+        fmt = lambda v: "-" if v is None else f"{v:8.2f}"  # noqa: E731
+        print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6}")
+    if not p1["smooth_installed"]:
+        print("(services.smooth not installed: no command stage)")
+    p2: list[dict] = []
+    if not args.skip_scale:
+        print("\nPart 2 — N two-person scenes at 30 Hz into one forecast worker (batching)", flush=True)
+        p2 = part2(args, ckpt, tmp)
+        ok = [r["scenes"] for r in p2 if r["keeps_up"]]
+        print(f"largest N that keeps up (≥ 95 % of 30 Hz per scene, p99 < 33.3 ms): {max(ok) if ok else 'none'}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"checkpoint": ckpt, "retarget_checkpoint": rt_ckpt, "tiny": args.tiny,
+                                         "cpu_count": os.cpu_count(), "load_average_start": load0[0],
+                                         "load_average_end": os.getloadavg()[0], "part1": p1, "part2": p2},
+                                        indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
