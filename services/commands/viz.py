@@ -93,3 +93,31 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"  {topic}: {n}")
         for note in report.notes:
             typer.echo(f"note: {note}")
+
+    @app.command("foxglove-bridge")
+    def foxglove_bridge(
+        profile: Path = typer.Option(..., "--profile", "-p", help="Deploy profile whose namespace and zenoh to bridge."),
+        set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value."),
+        host: str = typer.Option("127.0.0.1", "--host", help="Address the WebSocket server binds to."),
+        port: int = typer.Option(8765, "--port", min=0, max=65535, help="WebSocket port (0 = any free port)."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Stop after S seconds."),
+        robot_path: Optional[Path] = typer.Option(None, "--robot-path", help="Extra URDF search folder."),
+        tf_rate: float = typer.Option(30.0, "--tf-rate", min=0.1, help="Robot /tf rate in Hz."),
+    ) -> None:
+        """Serve a namespace live to Foxglove over WebSocket (ws://HOST:PORT)."""
+        import torch
+
+        from services.foxglove_bridge import run_bridge
+        from services.profile import ProfileError, load_profile
+
+        torch.set_num_threads(1)
+        try:
+            prof = load_profile(profile, set_)
+        except ProfileError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--profile") from None
+        try:
+            sent = run_bridge(prof, host, port, duration, robot_search_path=robot_path, tf_rate_hz=tf_rate)
+        except RuntimeError as exc:
+            typer.echo(f"foxglove-bridge: {exc}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(f"foxglove-bridge: sent {sent} messages")
