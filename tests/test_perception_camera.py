@@ -130,3 +130,23 @@ def test_video_is_paced_at_its_frame_rate_when_realtime(tmp_path):
     assert len(stamps) == 4
     # 4 frames at 20 fps span >= 3 intervals of 50 ms (pacing sleeps, it never runs ahead)
     assert (stamps[-1] - stamps[0]) / 1e6 >= 3 * 50 - 5
+
+
+@needs_mediapipe
+def test_two_videos_as_two_cameras(tmp_path):
+    astronaut, cameraman = _people_images()
+    a, b = tmp_path / "cam_a.avi", tmp_path / "cam_b.avi"
+    _write_video(a, [astronaut] * 3)
+    _write_video(b, [cameraman] * 3)
+    src = CameraPoseSource(f"camera:{a},{b}?realtime=0&facing=each_other&spacing=2")
+    out = list(src)
+    assert len(out) == 3
+    for f in out:
+        assert set(f.persons) == {"p0", "p1"}
+        p0, p1 = f.persons["p0"][0], f.persons["p1"][0]
+        assert p1[IG["pelvis"], 0] - p0[IG["pelvis"], 0] == pytest.approx(2.0, abs=0.05)
+        # turned towards each other (p0 faces +x, p1 faces -x): p0's left is -z, p1's left is +z
+        left0 = p0[IG["l_shoulder"]] - p0[IG["r_shoulder"]]
+        left1 = p1[IG["l_shoulder"]] - p1[IG["r_shoulder"]]
+        assert left0[2] < -0.1 and left1[2] > 0.1
+    assert src.last.skew_ms >= 0.0
