@@ -334,7 +334,7 @@ def _accuracy(recording: Path | None) -> dict[str, Any] | str:
 
 def format_summary(report: dict[str, Any]) -> str:
     def ms(v: Any) -> str:
-        return "-" if v is None else f"{v:8.2f}"
+        return f"{'-':>8}" if v is None else f"{v:8.2f}"
 
     lines = ["", "== summary ==", f"{'stage':<22} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'count':>7}"]
     for stage, s in report.get("latency_ms", {}).items():

@@ -133,3 +133,34 @@ def test_intent_changes_the_forecast(tmp_path, namespace, zenoh_port, tiny_check
         probe.close()
         forecast.stop()
         router.stop()
+
+
+@pytest.mark.slow
+def test_two_forecast_workers_split_the_scenes(tmp_path, namespace, zenoh_port, tiny_checkpoints):
+    """Scale-out: each scene is forecast by exactly one worker (no duplicates, none missing)."""
+    from helpers import write_profile
+
+    echo, _ = tiny_checkpoints
+    services = {"router": {}, "ingest": {"source": "synthetic?n=4&seed=2&duration=3"},
+                "fa": {"kind": "forecast", "scenes": "shard 0/2", "checkpoint": str(echo)},
+                "fb": {"kind": "forecast", "scenes": "shard 1/2", "checkpoint": str(echo)}}
+    profile = write_profile(tmp_path, namespace, zenoh_port, services, name="p.yaml",
+                            scenes={"count": 4, "persons": ["p0", "p1"]})
+    launcher = ServiceProcess(["launch", str(profile), "--duration", "60"], tmp_path / "launch.log")
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    try:
+        fc = probe.collect(keys.all_forecasts(namespace))
+        wait_until(lambda: len({m.scene for _, m, _ in fc}) == 4 and len(fc) > 80 or not launcher.alive(), 90,
+                   what="forecasts of all 4 scenes")
+        assert launcher.alive(), launcher.log()
+        per_scene: dict[str, list[int]] = {}
+        for _, m, _ in list(fc):
+            per_scene.setdefault(m.scene, []).append(m.input_capture_time_ns)
+        assert sorted(per_scene) == ["s0", "s1", "s2", "s3"]
+        for scene, captures in per_scene.items():
+            assert len(captures) == len(set(captures)), f"{scene} forecast twice for one input"
+        log = launcher.log()
+        assert "forecasting 2 scene(s) ['s0', 's2']" in log and "forecasting 2 scene(s) ['s1', 's3']" in log
+    finally:
+        probe.close()
+        launcher.stop()

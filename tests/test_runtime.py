@@ -157,3 +157,17 @@ def test_peers_link_directly_after_meeting_at_the_router(namespace):
         b.close()
         if router is not None:
             router.close()
+
+
+def test_client_mode_routes_through_the_router(zenoh_router, zenoh_port, namespace, probe):
+    raw = profile_dict(namespace, zenoh_port, {"router": {}})
+    raw["zenoh"] = {"mode": "client", "router": f"tcp/127.0.0.1:{zenoh_port}", "multicast": False}
+    profile = profile_from_dict(raw)
+    got = probe.collect(keys.skeleton(namespace, "s0", "p0"))
+    with Service("client", profile, install_signals=False) as svc:
+        assert list(svc.session.info.routers_zid()) and not list(svc.session.info.peers_zid())
+        key = keys.skeleton(namespace, "s0", "p0")
+        wait_until(lambda: svc.publisher(key).matching_status.matching, 5, what="route via router")
+        svc.publish(key, _frame(3))
+        wait_until(lambda: got, 5, what="frame through the router")
+    assert got[0][1].seq == 3
