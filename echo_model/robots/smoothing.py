@@ -242,6 +242,8 @@ class _Accepted:
 
 
 class TargetRejected(ValueError):
+    """Why a target was not adopted; ``reason`` is the short counter key (``rejected.<reason>``)."""
+
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
@@ -265,7 +267,7 @@ class JointSmoother:
     """
 
     def __init__(self, limits: JointLimits, dt: float, config: SmootherConfig | None = None,
-                 initial_positions: Sequence[float] | np.ndarray | None = None) -> None:
+                 initial_positions: Sequence[float] | np.ndarray | None = None, log_rejections: bool = True) -> None:
         from ruckig import InputParameter, OutputParameter, Ruckig, Synchronization
 
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 1e-4 <= dt <= 0.1):
@@ -313,6 +315,8 @@ class JointSmoother:
         self._counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._rejected: dict[str, int] = {}
         self._logged: set[str] = set()
+        self._log_rejections = log_rejections  # a service logs them itself, with the key
+        self.last_rejection: TargetRejected | None = None
         self.reset(initial_positions)
 
     # ------------------------------------------------------------------ public state
@@ -402,9 +406,10 @@ class JointSmoother:
         try:
             acc = self._validate(target, int(now_ns))
         except TargetRejected as exc:
+            self.last_rejection = exc
             self._counters["targets_rejected"] += 1
             self._rejected[exc.reason] = self._rejected.get(exc.reason, 0) + 1
-            if exc.reason not in self._logged:
+            if self._log_rejections and exc.reason not in self._logged:
                 self._logged.add(exc.reason)
                 log.warning("rejected target (%s): %s; keeping the last good one "
                             "(further '%s' rejections are counted, not logged)", exc.reason, exc.detail, exc.reason)
