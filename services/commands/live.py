@@ -69,6 +69,29 @@ def run_service(service: str, profile_path: Path, overrides: list[str], duration
     module.run(profile, service, duration)
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _busy_tcp_endpoint(endpoint: str | None) -> bool:
+    """True when ``tcp/host:port`` cannot be bound here (someone listens on it)."""
+    import socket
+
+    if not endpoint or not endpoint.startswith("tcp/"):
+        return False
+    host, _, port = endpoint[4:].rpartition(":")
+    with socket.socket() as s:
+        try:
+            s.bind((host.strip("[]"), int(port)))
+        except OSError:
+            return True
+    return False
+
+
 def register(app: typer.Typer) -> None:
     @app.command("run")
     def run_cmd(
@@ -104,7 +127,14 @@ def register(app: typer.Typer) -> None:
 
         if not DEMO_PROFILE.is_file():
             _fail(f"{DEMO_PROFILE}: the demo profile is missing from this installation")
-        _load(DEMO_PROFILE, set_)
+        prof = _load(DEMO_PROFILE, set_)
+        busy = _busy_tcp_endpoint(prof.zenoh.router)
+        if busy:
+            # Another deployment owns the port: a private router port keeps this demo apart
+            # (multicast is off, so processes only meet through their own router).
+            port = _free_port()
+            log.warning("%s is in use (another demo?): using tcp/127.0.0.1:%d for this one", prof.zenoh.router, port)
+            set_ = [*set_, f"zenoh.router=tcp/127.0.0.1:{port}"]
         run_with_summary(DEMO_PROFILE, set_, duration, None, summary=True)
 
     @app.command("intent")
