@@ -42,7 +42,7 @@ class VideoWriter:
 
             self._mp4 = imageio_ffmpeg.write_frames(
                 str(self.path), self.size, fps=self.fps, codec="libx264", pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
-                quality=7, macro_block_size=2, ffmpeg_log_level="error",
+                quality=7, macro_block_size=2, ffmpeg_log_level="error", output_params=["-preset", "veryfast"],
             )
             self._mp4.send(None)  # start ffmpeg
 
