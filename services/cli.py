@@ -73,5 +73,37 @@ def _mount() -> None:
 _mount()
 
 
+# Errors that mean "this input is wrong" (they name the file/spec/key and the problem): the CLI
+# prints them as one line and exits 2 instead of a traceback; --verbose keeps the traceback.
+USER_ERRORS = (
+    ("services.profile", "ProfileError"),
+    ("echo_model.data.spec", "SpecError"),
+    ("echo_model.checkpoint", "CheckpointError"),
+    ("echo_model.retarget.checkpoint", "CheckpointError"),
+    ("echo_model.recording_io", "RecordingError"),
+    ("echo_model.robots.urdf", "RobotModelError"),
+    ("echo_model.robots.config", "RobotConfigError"),
+    ("echo_model.robots.search_path", "UrdfNotFoundError"),
+    ("echo_model.robots.registry", "UnknownRobotError"),
+    ("protocol.errors", "ProtocolError"),
+)
+
+
+def _user_error(exc: BaseException) -> bool:
+    import sys
+
+    classes = [getattr(sys.modules[m], n, None) for m, n in USER_ERRORS if m in sys.modules]
+    return any(c is not None and isinstance(exc, c) for c in classes)
+
+
 def main() -> None:
-    app()
+    import sys
+
+    try:
+        app()
+    except Exception as exc:
+        if not _user_error(exc) or any(a in ("-v", "--verbose") for a in sys.argv[1:]):
+            raise
+        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        typer.echo(f"error: {text}", err=True)
+        sys.exit(2)

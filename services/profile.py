@@ -217,8 +217,17 @@ def load_profile(path: str | Path, overrides: Iterable[str] | dict[str, Any] | N
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
-        raise ProfileError(path, "<yaml>", f"valid YAML ({exc})") from exc
+        raise ProfileError(path, "<yaml>", f"valid YAML ({_yaml_reason(exc)})") from exc
     return profile_from_dict(raw, path, overrides)
+
+
+def _yaml_reason(exc: yaml.YAMLError) -> str:
+    """PyYAML's multi-line message as one line: 'line L, column C: problem'."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{where}{problem}"
+
 
 
 def profile_from_dict(

@@ -161,6 +161,12 @@ def load_robot(config: RobotConfig, urdf_path: Path) -> RobotModel:
     import yourdfpy
 
     urdf_path = Path(urdf_path)
+    try:  # strict first: yourdfpy recovers from broken XML, then reports "no movable joints"
+        ET.parse(urdf_path)
+    except ET.ParseError as exc:
+        raise RobotModelError(f"robot {config.name}: URDF {urdf_path}: not valid XML: {exc}") from None
+    except OSError as exc:
+        raise RobotModelError(f"robot {config.name}: URDF {urdf_path}: cannot read: {exc.strerror}") from None
     try:
         urdf = yourdfpy.URDF.load(str(urdf_path), load_meshes=False, build_scene_graph=False,
                                   build_collision_scene_graph=False, load_collision_meshes=False)
