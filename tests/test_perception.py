@@ -163,3 +163,48 @@ def test_spec_defaults_and_halves(tmp_path):
 def test_bad_specs_name_the_problem(spec, match):
     with pytest.raises(CameraSpecError, match=match):
         CameraSpec.parse(spec)
+
+
+def test_source_module_imports_without_mediapipe_or_opencv():
+    import subprocess
+    import sys
+
+    code = ("import sys, echo_model.perception.camera, echo_model.perception.landmarks; "
+            "print(sorted(m for m in ('mediapipe', 'cv2', 'zenoh', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_missing_mediapipe_is_a_clear_error(monkeypatch, tmp_path):
+    from echo_model.perception import camera
+    from echo_model.perception.estimator import MediaPipeUnavailable
+
+    monkeypatch.delenv(camera.PYTHON_ENV, raising=False)
+    monkeypatch.setattr(camera, "mediapipe_available", lambda: False)
+    monkeypatch.setattr(camera, "DEFAULT_CAMERA_PYTHON", tmp_path / "no-venv" / "bin" / "python")
+    with pytest.raises(MediaPipeUnavailable, match="mediapipe==0.10.21"):
+        camera.CameraPoseSource("camera:0")
+    with pytest.raises(MediaPipeUnavailable, match="does not exist"):
+        camera.CameraPoseSource(f"camera:0?python={tmp_path / 'nope'}")
+    monkeypatch.setenv(camera.PYTHON_ENV, str(tmp_path / "nope2"))
+    with pytest.raises(MediaPipeUnavailable, match="ECHO_HRI_CAMERA_PYTHON"):
+        camera.CameraPoseSource("camera:0")
+
+
+def test_interpreter_without_mediapipe_reports_it(tmp_path):
+    """The worker run by an interpreter that lacks mediapipe says so (as MediaPipeUnavailable)."""
+    import sys
+
+    from echo_model.perception.camera import CameraPoseSource
+    from echo_model.perception.estimator import MediaPipeUnavailable, mediapipe_available
+
+    cv2 = pytest.importorskip("cv2")
+    if mediapipe_available():
+        pytest.skip("this interpreter has mediapipe")
+    video = tmp_path / "grey.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    w.write(np.full((48, 64, 3), 120, np.uint8))
+    w.release()
+    src = CameraPoseSource(f"camera:{video}?realtime=0&python={sys.executable}")
+    with pytest.raises(MediaPipeUnavailable, match="mediapipe"):
+        list(src)

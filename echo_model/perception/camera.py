@@ -158,10 +158,11 @@ class CameraSpec:
 
 def resolve_python(explicit: str | None) -> str | None:
     """Interpreter for the worker, or None to run MediaPipe in this process."""
-    if explicit:
-        return explicit
-    if os.environ.get(PYTHON_ENV):
-        return os.environ[PYTHON_ENV]
+    for given, where in ((explicit, "python="), (os.environ.get(PYTHON_ENV), f"${PYTHON_ENV}")):
+        if given:
+            if not Path(given).exists():
+                raise MediaPipeUnavailable(f"camera python {given!r} (from {where}) does not exist. {INSTALL_HINT}")
+            return given
     if mediapipe_available():
         return None
     if DEFAULT_CAMERA_PYTHON.exists():
