@@ -22,6 +22,19 @@ from services.foxglove_bridge import BridgeState  # noqa: E402
 NS = "bridge"
 
 
+def _sdk_reason() -> str:
+    try:
+        import foxglove
+
+        foxglove.start_server  # noqa: B018 - the foxglove-sdk API, not another package named foxglove
+        return ""
+    except (ImportError, AttributeError) as exc:
+        return f"foxglove-sdk (the WebSocket server) not installed: {exc}"
+
+
+needs_sdk = pytest.mark.skipif(bool(_sdk_reason()), reason=_sdk_reason() or "-")
+
+
 def _robot_reason() -> str:
     try:
         from echo_model.robots.registry import get_robot
@@ -87,6 +100,7 @@ def test_undecodable_payload_is_dropped_and_counted():
     assert st.rejected == 2
 
 
+@needs_sdk
 def test_server_as_a_foxglove_app_sees_it():
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
@@ -115,6 +129,7 @@ def test_server_as_a_foxglove_app_sees_it():
         srv.stop()
 
 
+@needs_sdk
 def test_zenoh_to_websocket_end_to_end(zenoh_router, profile_factory, probe):
     from helpers import free_port
 
