@@ -239,6 +239,30 @@ class _Accepted:
     start_time_ns: int
     input_capture_time_ns: int
     received_ns: int
+    coef: np.ndarray | None = None  # (H-1, 7, J) per-segment cubic, see _hermite
+
+
+def _hermite(pos: np.ndarray, fps: float) -> np.ndarray | None:
+    """Per-segment cubic (in seconds from the segment's first frame) of the Catmull-Rom spline
+    through the frames: rows c0, c1, c2, c3 and the derivative factors 2c2, 3c3, 6c3.
+
+    Tangents: central differences, second-order one-sided at both ends. Computed once per
+    accepted target so that each control cycle only evaluates a polynomial.
+    """
+    h = pos.shape[0]
+    if h < 2:
+        return None
+    m = np.empty_like(pos)
+    if h == 2:
+        m[:] = pos[1] - pos[0]
+    else:
+        m[1:-1] = (pos[2:] - pos[:-2]) / 2.0
+        m[0] = (4.0 * pos[1] - 3.0 * pos[0] - pos[2]) / 2.0
+        m[-1] = (3.0 * pos[-1] - 4.0 * pos[-2] + pos[-3]) / 2.0
+    p0, p1, m0, m1 = pos[:-1], pos[1:], m[:-1], m[1:]
+    c2 = (3.0 * (p1 - p0) - 2.0 * m0 - m1) * fps ** 2
+    c3 = (2.0 * (p0 - p1) + m0 + m1) * fps ** 3
+    return np.stack([p0, m0 * fps, c2, c3, 2.0 * c2, 3.0 * c3, 6.0 * c3], axis=1)
 
 
 class TargetRejected(ValueError):
@@ -295,6 +319,12 @@ class JointSmoother:
         # that its one-step velocity slack (|at| dt) stays below a quarter of the velocity limit.
         self._at_max = np.minimum(limits.max_acceleration * 0.5, 0.25 * limits.max_velocity / self.dt)
         self._brake_c = limits.max_acceleration / (2.0 * limits.max_jerk)
+        self._brake_c2 = self._brake_c ** 2
+        self._two_over_a = 2.0 / limits.max_acceleration
+        # Beyond this distance from both safety bounds a DOF cannot reach them while braking
+        # (|v| <= vmax for at most 3A/J + vmax/A s), so the exact brake check can be skipped.
+        self._far = limits.max_velocity * (3.0 * limits.max_acceleration / limits.max_jerk
+                                           + limits.max_velocity / limits.max_acceleration)
         self._amax = limits.max_acceleration
         self._jmax = limits.max_jerk
         self._index = {name: i for i, name in enumerate(limits.joint_names)}
@@ -337,6 +367,8 @@ class JointSmoother:
         self._stop_from = (self._p, self._v, self._a)
         self._stop_duration = 0.0
         self._plan_s = np.zeros(self._n)  # last plan's per-DOF duration (feed-forward scaling)
+        self._zero = np.zeros(self._n)
+        self._zero.setflags(write=False)
         self._target: _Accepted | None = None
         self._fresh_target = False
         self._mode = IDLE
@@ -463,7 +495,7 @@ class JointSmoother:
         cur = self._target
         if cur is not None and int(start) < cur.start_time_ns and now_ns - cur.received_ns <= self._stale_ns:
             raise TargetRejected("out_of_order", f"start_time_ns {start} older than the trajectory in use ({cur.start_time_ns})")
-        return _Accepted(pos, float(fps), int(start), capture, now_ns)
+        return _Accepted(pos, float(fps), int(start), capture, now_ns, _hermite(pos, float(fps)))
 
     # ------------------------------------------------------------------ tracking
     def _sample(self, tgt: _Accepted, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -476,28 +508,17 @@ class JointSmoother:
         pos = tgt.positions
         h = pos.shape[0]
         u = (t_ns - tgt.start_time_ns) * 1e-9 * tgt.fps
-        zero = np.zeros(self._n)
         if h == 1 or u < 0:
-            return pos[0].copy(), zero, zero.copy()
+            return pos[0].copy(), self._zero, self._zero
         if u >= h - 1:
-            return pos[-1].copy(), zero, zero.copy()
+            return pos[-1].copy(), self._zero, self._zero
         i = int(u)
-        f = u - i
-        p0, p1 = pos[i], pos[i + 1]
-        # tangents (per frame): central differences, second-order one-sided at the ends
-        if i > 0:
-            m0 = (p1 - pos[i - 1]) / 2.0
-        else:
-            m0 = (4.0 * p1 - 3.0 * p0 - pos[2]) / 2.0 if h > 2 else p1 - p0
-        if i + 2 < h:
-            m1 = (pos[i + 2] - p0) / 2.0
-        else:
-            m1 = (3.0 * p1 - 4.0 * p0 + pos[i - 1]) / 2.0 if i > 0 else p1 - p0
-        f2, f3 = f * f, f * f * f
-        p = (2 * f3 - 3 * f2 + 1) * p0 + (f3 - 2 * f2 + f) * m0 + (3 * f2 - 2 * f3) * p1 + (f3 - f2) * m1
-        dp = (6 * f2 - 6 * f) * (p0 - p1) + (3 * f2 - 4 * f + 1) * m0 + (3 * f2 - 2 * f) * m1
-        ddp = (12 * f - 6) * (p0 - p1) + (6 * f - 4) * m0 + (6 * f - 2) * m1
-        return p, dp * tgt.fps, ddp * (tgt.fps * tgt.fps)
+        tau = (u - i) / tgt.fps
+        c = tgt.coef[i]
+        p = c[0] + tau * (c[1] + tau * (c[2] + tau * c[3]))
+        v = c[1] + tau * (c[4] + tau * c[5])
+        a = c[4] + tau * c[6]
+        return p, v, a
 
     def _shape(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Make the sampled target safe to aim at.
@@ -509,22 +530,19 @@ class JointSmoother:
         distance v^2/2A + vA/2J <= d). The feed-forward is dropped wherever position or
         velocity had to be changed.
         """
-        pt = np.clip(p, self._lo_t, self._hi_t)
+        lo_t, hi_t = self._lo_t, self._hi_t
+        pt = np.minimum(np.maximum(p, lo_t), hi_t)
         clamped = pt != p
         if clamped.any():
             self._counters["target_clamped_cycles"] += 1
-        at = np.clip(a, -self._at_max, self._at_max)
+        at = np.minimum(np.maximum(a, -self._at_max), self._at_max)
         vlim = self._vt_max - np.abs(at) * self.dt
-        vt = np.clip(v, -vlim, vlim)
-        vt = np.where(p >= self._hi_t, np.minimum(vt, 0.0), vt)
-        vt = np.where(p <= self._lo_t, np.maximum(vt, 0.0), vt)
-        amax, c = self._amax, self._brake_c
-        with np.errstate(invalid="ignore"):
-            vb_up = amax * (np.sqrt(c * c + 2.0 * np.maximum(self._hi_t - pt, 0.0) / amax) - c)
-            vb_lo = amax * (np.sqrt(c * c + 2.0 * np.maximum(pt - self._lo_t, 0.0) / amax) - c)
-        vb_up = np.where(np.isnan(vb_up), np.inf, vb_up)  # unbounded joints: inf - inf
-        vb_lo = np.where(np.isnan(vb_lo), np.inf, vb_lo)
-        vt = np.clip(vt, -vb_lo, vb_up)
+        # towards a bound the target sits on: no velocity; otherwise what can still stop
+        # before it: v <= A (sqrt(c^2 + 2 d / A) - c), c = A / 2J
+        c, c2, two_over_a, amax = self._brake_c, self._brake_c2, self._two_over_a, self._amax
+        up = np.minimum(vlim, amax * (np.sqrt(c2 + (hi_t - pt) * two_over_a) - c))
+        down = np.minimum(vlim, amax * (np.sqrt(c2 + (pt - lo_t) * two_over_a) - c))
+        vt = np.minimum(np.maximum(v, -down), up)
         changed = vt != v
         if changed.any():
             self._counters["target_velocity_limited_cycles"] += 1
@@ -564,8 +582,9 @@ class JointSmoother:
             cv = vt + dt * at + np.array(out.new_velocity)
             ca = at + np.array(out.new_acceleration)
             ok = self._within_dynamics(cp, cv, ca)
-            lo_ext, hi_ext = brake_extent(cp, cv, ca, self._amax, self._jmax)
-            ok &= (lo_ext >= self._lo_s) & (hi_ext <= self._hi_s)
+            if not ((cp - self._lo_s > self._far) & (self._hi_s - cp > self._far)).all():
+                lo_ext, hi_ext = brake_extent(cp, cv, ca, self._amax, self._jmax)
+                ok &= (lo_ext >= self._lo_s) & (hi_ext <= self._hi_s)
         else:
             self._counters["ruckig_errors"] += 1
             if "ruckig" not in self._logged:
@@ -636,13 +655,14 @@ class JointSmoother:
 
 
 def _brake_profile(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray):
+    """Sign of the frame and the three phase durations (t1, t2, t3) of the brake."""
     v_r = v + a * np.abs(a) / (2.0 * jmax)
     s = np.where(v_r >= 0.0, 1.0, -1.0)
     vs, as_ = s * v, s * a
-    need = vs + as_ * as_ / (2.0 * jmax)  # = s * v_r >= 0
+    need = vs + as_ * as_ / (2.0 * jmax)  # >= 0 in this frame; peak^2 / J of an untruncated profile
     peak = np.minimum(np.sqrt(np.maximum(jmax * need, 0.0)), amax)  # A'
     t1 = np.maximum((as_ + peak) / jmax, 0.0)
-    t2 = np.where(peak > 0, np.maximum((need - peak * peak / jmax) / np.where(peak > 0, peak, 1.0), 0.0), 0.0)
+    t2 = np.maximum(need - peak * peak / jmax, 0.0) / np.maximum(peak, 1e-300)
     t3 = peak / jmax
     return s, vs, as_, t1, t2, t3
 
@@ -664,8 +684,8 @@ def brake_at(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax
     s, vs, as_, t1, t2, t3 = _brake_profile(v, a, amax, jmax)
     ps = s * p
     q = _integrate(ps, vs, as_, -jmax, np.minimum(t, t1))
-    q = _integrate(*q, 0.0, np.clip(t - t1, 0.0, t2))
-    q = _integrate(*q, jmax, np.clip(t - t1 - t2, 0.0, t3))
+    q = _integrate(*q, 0.0, np.minimum(np.maximum(t - t1, 0.0), t2))
+    q = _integrate(*q, jmax, np.minimum(np.maximum(t - t1 - t2, 0.0), t3))
     done = t >= t1 + t2 + t3
     return s * q[0], np.where(done, 0.0, s * q[1]), np.where(done, 0.0, s * q[2])
 
@@ -675,14 +695,17 @@ def brake_extent(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray,
     """Per-DOF (min, max) position reached while braking from (p, v, a) to a stop."""
     s, vs, as_, t1, t2, t3 = _brake_profile(v, a, amax, jmax)
     ps = s * p
-    q = _integrate(ps, vs, as_, -jmax, t1)
-    q = _integrate(*q, 0.0, t2)
-    end = np.maximum(_integrate(*q, jmax, t3)[0], ps)  # the start is a maximum too when v < 0
-    # first zero crossing of v in phase 1 when starting with v < 0 (then a > 0 there)
-    disc = np.sqrt(np.maximum(as_ * as_ + 2.0 * jmax * vs, 0.0))
-    tz = np.clip((as_ - disc) / jmax, 0.0, t1)
-    low = np.where(vs < 0.0, _integrate(ps, vs, as_, -jmax, tz)[0], ps)
-    low = np.minimum(low, ps)
-    lo = np.where(s > 0, low, -end)
-    hi = np.where(s > 0, end, -low)
-    return lo, hi
+    j6 = jmax / 6.0
+    p1 = ps + t1 * (vs + t1 * (0.5 * as_ - t1 * j6))  # end of phase 1
+    v1 = vs + t1 * (as_ - 0.5 * jmax * t1)
+    peak = jmax * t3
+    # phase 2 at -peak; phase 3 (jerk +J from -peak to 0, ending at v = 0) adds peak^3 / 6J^2
+    end = np.maximum(p1 + t2 * (v1 - 0.5 * peak * t2) + peak * t3 * t3 / 6.0, ps)  # start is a max if v < 0
+    neg = vs < 0.0
+    if neg.any():  # then v crosses 0 in phase 1 (a > 0 there): the minimum
+        disc = np.sqrt(np.maximum(as_ * as_ + 2.0 * jmax * vs, 0.0))
+        tz = np.minimum(np.maximum((as_ - disc) / jmax, 0.0), t1)
+        low = np.where(neg, np.minimum(ps + tz * (vs + tz * (0.5 * as_ - tz * j6)), ps), ps)
+    else:
+        low = ps
+    return np.where(s > 0, low, -end), np.where(s > 0, end, -low)
