@@ -1,8 +1,9 @@
 """``echo-hri run forecast``: ring buffers per person per scene → ECHO → Forecast per scene.
 
 A scene is *due* when every active person of it has a frame newer than the last forecast
-(or, if one of them lags, ``grace_ms`` after the first new frame); all due scenes are batched
-into one ``Forecaster.predict`` call per person count (two-person scenes together, single-person
+(or, if one of them lags, ``grace_ms`` after the newest frame arrived); all due scenes are batched
+into one ``Forecaster.predict`` call per person count (waiting up to ``batch_window_ms`` for the
+other live scenes' frames of the same tick) (two-person scenes together, single-person
 scenes together). A person is active while their latest frame is within ``stale_after_ms`` of the
 scene's newest; with only one active person the scene is forecast in single-person mode.
 The latest Intent of a scene conditions every following forecast of that scene.
@@ -78,10 +79,12 @@ class Scheduler:
     """Buffers, due-ness and intents of the scenes one worker owns (zenoh- and torch-free)."""
 
     def __init__(self, scenes: list[Scene], observe_frames: int, stale_after_ms: float = 1000.0,
-                 grace_ms: float = 50.0) -> None:
+                 grace_ms: float = 50.0, batch_window_ms: float = 0.0) -> None:
         self.observe = observe_frames
         self.stale_ns = int(stale_after_ms * 1e6)
         self.grace_s = grace_ms / 1e3
+        self.window_s = batch_window_ms / 1e3
+        self.hold_until: float | None = None
         self.scenes = {s.id: SceneState(s, {p: RingBuffer(observe_frames) for p in s.persons}) for s in scenes}
 
     def add(self, scene: str, person: str, joints: np.ndarray, capture_ns: int, seq: int,
@@ -111,8 +114,15 @@ class Scheduler:
         return True
 
     def due(self, now: float | None = None) -> list[Job]:
+        """Jobs of the scenes due now (their buffers marked used).
+
+        With a ``batch_window_ms``, scenes that became due are held (``hold_until`` says until
+        when) while other live scenes of this worker have not reported the same tick yet, so a
+        tick of N scenes published together goes to the model as one batch, not several.
+        """
         now = time.monotonic() if now is None else now
-        jobs = []
+        self.hold_until = None
+        ready: list[tuple[SceneState, list[str]]] = []
         for st in self.scenes.values():
             if st.pending_since is None:
                 continue
@@ -128,6 +138,15 @@ class Scheduler:
             lagging = any(st.buffers[p].last_capture_ns < newest for p in present)
             if lagging and now - st.pending_since < self.grace_s:
                 continue  # wait a moment for the other person's frame of the same instant
+            ready.append((st, active))
+        if ready and self.window_s > 0 and len(self.scenes) > 1:
+            first = min(st.pending_since for st, _ in ready)  # arrival of the earliest due tick
+            live = self._live_scenes()
+            if len(ready) < live and now - first < self.window_s:
+                self.hold_until = first + self.window_s
+                return []
+        jobs = []
+        for st, active in ready:
             obs = np.stack([st.buffers[p].window() for p in active])
             capture = max(st.buffers[p].last_capture_ns for p in active)
             for p in active:
@@ -136,6 +155,11 @@ class Scheduler:
             jobs.append(Job(st.scene.id, active, obs, capture, st.intent, st.seq))
             st.seq += 1
         return jobs
+
+    def _live_scenes(self) -> int:
+        """Scenes whose newest frame is within the stale window of this worker's newest frame."""
+        newest = max(st.newest_ns for st in self.scenes.values())
+        return sum(1 for st in self.scenes.values() if st.newest_ns and st.newest_ns >= newest - self.stale_ns)
 
 
 def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> list[tuple[Job, np.ndarray, float, int]]:
@@ -172,7 +196,7 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
     torch.set_num_threads(cfg.threads)
     scenes = profile.select_scenes(cfg.scenes, f"services.{name}.scenes")
     forecaster = load_forecaster(cfg)  # before the session: a bad checkpoint fails fast
-    sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms)
+    sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms)
     svc = Service(name, profile)
     svc.start()
     svc.log.info("forecasting %d scene(s) %s with %s (%d→%d frames at %g fps)", len(scenes),
@@ -191,9 +215,14 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         if sched.set_intent(intent.scene, intent.text):
             svc.log.info("scene %s: intent %r", intent.scene, intent.text)
 
+    held = [False]
+
     def flush() -> None:
         jobs = sched.due()
         if not jobs:
+            if sched.hold_until is not None and not held[0]:
+                held[0] = True  # one wake-up at the end of the batch window
+                svc.after(max(0.0, sched.hold_until - time.monotonic()), release)
             return
         start_ns = time.time_ns()
         for job, pred, ms, batch in run_batches(forecaster, jobs, cfg.max_batch):
@@ -208,6 +237,10 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
             svc.stats.latency("capture_to_forecast", (now - job.input_capture_ns) / 1e6)
             svc.stats.latency("inference", ms)
         svc.stats.count("batches")
+
+    def release() -> None:
+        held[0] = False
+        flush()
 
     for scene in scenes:
         svc.subscribe(keys.all_skeletons(svc.ns, scene.id), on_skeleton)

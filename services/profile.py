@@ -122,6 +122,7 @@ class ForecastConfig(ServiceConfig):
     threads: int = 1  # torch threads: every stage shares the host's cores
     stale_after_ms: float = 1000.0  # a person without frames this long is out of the scene
     grace_ms: float = 50.0  # how long a due scene waits for the other person's frame
+    batch_window_ms: float = 3.0  # how long due scenes wait for the rest of a tick (one batch)
 
 
 @dataclass
@@ -484,8 +485,9 @@ def _services(path: Path, s: dict) -> dict[str, ServiceConfig]:
             for k in ("max_batch", "threads"):
                 if getattr(cfg, k) < 1:
                     raise ProfileError(path, f"{key}.{k}", f"an int >= 1, got {getattr(cfg, k)}")
-            if cfg.grace_ms < 0:
-                raise ProfileError(path, f"{key}.grace_ms", f"a number >= 0, got {cfg.grace_ms}")
+            for k in ("grace_ms", "batch_window_ms"):
+                if getattr(cfg, k) < 0:
+                    raise ProfileError(path, f"{key}.{k}", f"a number >= 0, got {getattr(cfg, k)}")
         out[str(name)] = cfg
     if list(k.kind for k in out.values()).count("router") > 1:
         raise ProfileError(path, "services", "at most one router service")

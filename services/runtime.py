@@ -374,6 +374,10 @@ class Service:
             raise ValueError(f"timer period must be > 0, got {period_s}")
         heapq.heappush(self._timers, (time.monotonic() + period_s, next(self._tick), period_s, fn))
 
+    def after(self, delay_s: float, fn: Callable[[], None]) -> None:
+        """Run ``fn`` once on the loop thread after ``delay_s`` (loop thread only)."""
+        heapq.heappush(self._timers, (time.monotonic() + max(0.0, delay_s), next(self._tick), None, fn))
+
     def post(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on the loop thread soon (thread-safe)."""
         self._queue.put((lambda _: fn(), None))
@@ -387,10 +391,11 @@ class Service:
                 break
             while self._timers and self._timers[0][0] <= now:
                 due, tid, period, fn = heapq.heappop(self._timers)
-                nxt = due + period
-                if nxt < now:  # fell behind (long model call): skip, don't burst
-                    nxt = now + period - ((now - due) % period)
-                heapq.heappush(self._timers, (nxt, tid, period, fn))
+                if period is not None:
+                    nxt = due + period
+                    if nxt < now:  # fell behind (long model call): skip, don't burst
+                        nxt = now + period - ((now - due) % period)
+                    heapq.heappush(self._timers, (nxt, tid, period, fn))
                 self._call(fn)
                 now = time.monotonic()
             wake = min([t[0] for t in self._timers[:1]] + ([deadline] if deadline else []), default=now + 0.5)

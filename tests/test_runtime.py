@@ -106,8 +106,12 @@ def test_timers_and_post_run_on_the_loop_thread(zenoh_router, zenoh_port, namesp
         ticks, threads = [], set()
         svc.every(0.05, lambda: (ticks.append(time.monotonic()), threads.add(threading.get_ident())))
         svc.post(lambda: threads.add(threading.get_ident()))
+        once = []
+        svc.after(0.2, lambda: once.append(time.monotonic()))
+        t0 = time.monotonic()
         svc.run(duration_s=0.6)
     assert 9 <= len(ticks) <= 13
+    assert len(once) == 1 and 0.19 <= once[0] - t0 < 0.35
     assert threads == {threading.get_ident()}
     with pytest.raises(ValueError, match="period"):
         svc.every(0, lambda: None)

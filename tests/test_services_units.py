@@ -177,3 +177,24 @@ def test_make_target_from_a_forecast(tmp_path):
     assert target.timings_ms["inference"] == 2.0 and target.timings_ms["retarget"] > 0
     assert np.all(target.positions >= rt.lower - 1e-6) and np.all(target.positions <= rt.upper + 1e-6)
     assert make_target(rt, Forecast("s0", ["p0"], 30.0, joints[:1], "m", 1, 0), "tiago_dual", "p1") is None
+
+
+def test_batch_window_gathers_a_tick_of_several_scenes():
+    scenes = [Scene(f"s{i}", ["p0"]) for i in range(3)]
+    sched = Scheduler(scenes, observe_frames=1, batch_window_ms=5)
+    for i in range(3):  # all three scenes live
+        sched.add(f"s{i}", "p0", np.zeros((22, 3), np.float32), 1000, 0, now=0.0)
+    assert len(sched.due(now=0.0)) == 3
+    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010)
+    sched.add("s1", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010)
+    assert sched.due(now=0.011) == [] and sched.hold_until == pytest.approx(0.015)  # s2's frame is due soon
+    sched.add("s2", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.012)
+    assert sorted(j.scene for j in sched.due(now=0.012)) == ["s0", "s1", "s2"]  # one batch
+    # a scene that stays silent costs at most the window
+    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 3000, 2, now=0.020)
+    assert sched.due(now=0.021) == []
+    assert [j.scene for j in sched.due(now=0.0251)] == ["s0"]  # window from its arrival at 0.020
+    # one scene alone never waits
+    solo = Scheduler([Scene("s0", ["p0"])], observe_frames=1, batch_window_ms=5)
+    solo.add("s0", "p0", np.zeros((22, 3), np.float32), 1, 0, now=0.0)
+    assert len(solo.due(now=0.0)) == 1
