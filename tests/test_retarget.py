@@ -224,3 +224,27 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ck.CheckpointError, match="cannot read"):
         Retargeter.load(tmp_path / "junk.pt", robot="jvrc1")
+
+
+# --------------------------------------------------------------------------- shipped default
+@needs_both
+def test_shipped_default_covers_both_robots_and_stays_inside_limits():
+    if not ck.DEFAULT_CHECKPOINT.is_file():
+        pytest.fail(f"shipped checkpoint {ck.DEFAULT_CHECKPOINT} is missing")
+    side = json.loads(ck.DEFAULT_CHECKPOINT.with_suffix(".json").read_text())
+    assert side["command"].startswith("echo-hri retarget train")
+    assert ck.DEFAULT_CHECKPOINT.stat().st_size < 10e6
+    world = _to_world(synthetic_humans(64, seed=7), 1.0, [0.5, 0.95, 2.0])
+    for name in ("tiago_dual", "jvrc1"):
+        assert name in side["metrics"]
+        rt = Retargeter.load(None, robot=name)
+        res = rt.retarget(world)
+        assert res.positions.shape == (64, len(rt.joint_names))
+        assert np.all(res.positions >= rt.lower) and np.all(res.positions <= rt.upper)
+        # Trained: retargeted arms point where the person's do far better than a fixed pose.
+        from echo_model.retarget.evaluate import direction_errors
+
+        local = to_body_frame(world)
+        learned = direction_errors(rt.robot, res.positions, local).mean()
+        mid = direction_errors(rt.robot, np.tile((rt.lower + rt.upper) / 2, (64, 1)), local).mean()
+        assert learned < 0.6 * mid

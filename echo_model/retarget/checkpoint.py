@@ -26,8 +26,8 @@ def save(path: str | Path, model: SharedSpace, robots: dict[str, dict], meta: di
 
 
 def load(path: str | Path | None = None, device: str = "cpu") -> tuple[SharedSpace, dict, dict]:
-    """(model in eval mode, robots table, meta); ``None`` → the shipped default."""
-    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    """(model in eval mode, robots table, meta); ``None``/"default" → the shipped default."""
+    path = DEFAULT_CHECKPOINT if path in (None, "", "default") else Path(path)
     if not path.is_file():
         raise CheckpointError(f"retarget checkpoint {path}: no such file"
                               + (" (the default is made by `echo-hri retarget train`)" if path == DEFAULT_CHECKPOINT else ""))

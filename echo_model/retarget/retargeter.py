@@ -41,7 +41,7 @@ class Retargeter:
         """Load ``checkpoint`` (None → shipped default) for ``robot`` (URDF via ``robot_path``/search path)."""
         model, robots, meta = ckpt.load(checkpoint, device)
         rm = get_robot(robot, robot_path)
-        where = checkpoint or ckpt.DEFAULT_CHECKPOINT
+        where = ckpt.DEFAULT_CHECKPOINT if checkpoint in (None, "", "default") else checkpoint
         if rm.name not in robots or rm.name not in model.config.robots:
             raise ckpt.CheckpointError(f"retarget checkpoint {where}: has no robot {rm.name!r}; it covers {sorted(robots)}")
         trained = robots[rm.name]

@@ -26,7 +26,7 @@ log = logging.getLogger("echo_model.retarget.train")
 @dataclass
 class LossWeights:
     triplet: float = 1.0
-    robot_rec: float = 1.0
+    robot_rec: float = 10.0
     human_rec: float = 1.0
     cycle: float = 1.0
     direction: float = 1.0  # extension beyond ImitationNet; 0 switches it off
@@ -40,7 +40,7 @@ class TrainConfig:
     lr: float = 1e-3
     lr_final: float = 3e-5
     seed: int = 0
-    latent_dim: int = 32
+    latent_dim: int = 64
     hidden: int = 256
     layers: int = 3
     negatives: int = 4
@@ -127,13 +127,18 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     decay = math.log(cfg.lr_final / cfg.lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: math.exp(decay * min(s / max(cfg.steps, 1), 1.0)))
     humans_all = torch.as_tensor(human_local, dtype=torch.float32)
     history: list[dict] = []
     t0 = time.perf_counter()
     step, stopped = 0, False
     running: dict[str, float] = {}
     for step in range(1, cfg.steps + 1):
+        # Exponential decay over whichever budget (steps or wall time) runs out first.
+        progress = (step - 1) / max(cfg.steps, 1)
+        if cfg.time_limit_s:
+            progress = max(progress, (time.perf_counter() - t0) / cfg.time_limit_s)
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * math.exp(decay * min(progress, 1.0))
         idx = torch.as_tensor(rng.integers(0, len(humans_all), cfg.batch))
         h = humans_all[idx]
         flip = torch.as_tensor(rng.random(cfg.batch) < 0.5)
@@ -143,7 +148,6 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        sched.step()
         for k, v in terms.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
         running["total"] = running.get("total", 0.0) + float(loss.detach())

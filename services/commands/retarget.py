@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import logging
 import shlex
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -16,7 +15,7 @@ import typer
 
 log = logging.getLogger("services.commands.retarget")
 
-DEFAULT_TRAIN_DATA = "sbu?split=train"
+DEFAULT_TRAIN_DATA = "sbu?split=train;synthetic?n=100&fps=10"
 DEFAULT_EVAL_DATA = "sbu?split=test"
 
 
@@ -51,7 +50,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
         lr: float = typer.Option(1e-3, "--lr"),
         direction_weight: float = typer.Option(1.0, "--direction-weight", help="FK limb-direction term (0 = pure ImitationNet-style losses)."),
-        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Stop after this many seconds (reported)."),
+        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget in seconds: the LR schedule follows it and training stops there (reported)."),
         eval_data: str = typer.Option(DEFAULT_EVAL_DATA, "--eval-data", help="Held-out human data to evaluate on after training ('' skips)."),
         threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
         robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
@@ -77,7 +76,16 @@ def register(app: typer.Typer) -> None:
         cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit,
                           weights=LossWeights(direction=direction_weight))
         res = train(models, humans, cfg)
-        meta = {"command": "echo-hri retarget " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+        command = ["echo-hri", "retarget", "train", "--robots", robots, "--out", str(out), "--data", data,
+                   "--steps", str(steps), "--batch", str(batch), "--seed", str(seed), "--lr", str(lr),
+                   "--direction-weight", str(direction_weight), "--eval-data", eval_data, "--threads", str(threads)]
+        if time_limit is not None:
+            command += ["--time-limit", str(time_limit)]
+        if robot_path:
+            command += ["--robot-path", robot_path]
+        for c in robot_config or []:
+            command += ["--robot-config", str(c)]
+        meta = {"command": " ".join(shlex.quote(a) for a in command),
                 "data": data, "human_poses": int(len(humans)), "train_config": cfg.to_dict(),
                 "steps_done": res.steps_done, "train_seconds": round(res.seconds, 1), "stopped_early": res.stopped_early,
                 "torch_threads": threads, "final_losses": res.history[-1] if res.history else {}}
