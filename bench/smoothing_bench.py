@@ -106,6 +106,10 @@ def ruckig_only(lim: Any, dt: float) -> Callable[[Any, int], Any]:
     return step
 
 
+def _step(subject: Any) -> Callable[[Any, int], Any]:
+    return subject.update if hasattr(subject, "update") else subject
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rate", type=float, default=1000.0, help="control rate (Hz)")
@@ -133,25 +137,23 @@ def main() -> None:
             print(f"skip {name}: {exc}")
             continue
         stream = make_stream(lim, args.rate, args.seconds)
-        smoother = JointSmoother(lim, dt)
         candidates = [
-            ("linear interp + clip (baseline)", linear_baseline(lim)),
-            ("ruckig step only", ruckig_only(lim, dt)),
-            ("JointSmoother", smoother.update),
+            ("linear interp + clip (baseline)", lambda: linear_baseline(lim)),
+            ("ruckig step only", lambda: ruckig_only(lim, dt)),
+            ("JointSmoother", lambda: JointSmoother(lim, dt)),
         ]
         base_p50 = None
-        for label, step in candidates:
-            time_cycles(step, stream, min(cycles, 500), args.rate)  # warm-up
-            if label == "JointSmoother":
-                smoother.reset()
-            us = time_cycles(step, stream, cycles, args.rate)
+        for label, make in candidates:
+            time_cycles(_step(make()), stream, min(cycles, 500), args.rate)  # warm-up (caches, allocator)
+            subject = make()  # a fresh one for the timed run
+            us = time_cycles(_step(subject), stream, cycles, args.rate)
             p50, p90, p99, mx = (float(x) for x in np.percentile(us, [50, 90, 99, 100]))
             base_p50 = p50 if base_p50 is None else base_p50
             row = {"robot": name, "joints": lim.num_joints, "variant": label, "rate_hz": args.rate, "cycles": cycles,
                    "p50_us": p50, "p90_us": p90, "p99_us": p99, "max_us": mx, "p50_vs_baseline": p50 / base_p50,
                    "p99_share_of_period": p99 * 1e-6 / dt}
-            if label == "JointSmoother":
-                row["counters"] = {k: v for k, v in smoother.counters.items() if v}
+            if isinstance(subject, JointSmoother):
+                row["counters"] = {k: v for k, v in subject.counters.items() if v}
             rows.append(row)
 
     print(f"\nsmoothing cycle cost at {args.rate:.0f} Hz ({args.seconds:.0f} s simulated per row, one thread, "

@@ -178,7 +178,7 @@ def test_real_robot_limits(limits):
 EVENTS = ("silence", "jump", "far", "nan", "inf", "bad_shape", "flip", "burst", "smooth")
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                   HealthCheck.too_slow])
 @given(data=st.data())
 def test_adversarial_targets_never_violate_limits(limits, data):
