@@ -24,6 +24,15 @@ class RetargetResult:
     clamped: int  # how many values were moved onto a limit
 
 
+def _inside_float32(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float32 bounds rounded *inwards*, so clamped float32 outputs satisfy the float64 URDF limits."""
+    lo = np.asarray(lower, np.float64).astype(np.float32)
+    hi = np.asarray(upper, np.float64).astype(np.float32)
+    lo = np.where(lo < lower, np.nextafter(lo, np.float32(np.inf)), lo).astype(np.float32)
+    hi = np.where(hi > upper, np.nextafter(hi, np.float32(-np.inf)), hi).astype(np.float32)
+    return lo, hi
+
+
 class Retargeter:
     """Human encoder + one robot's decoder of a trained shared space, plus limit clamping."""
 
@@ -32,8 +41,9 @@ class Retargeter:
         self.robot = robot
         self.device = torch.device(device)
         self.meta = meta or {}
-        self._lower = torch.as_tensor(robot.lower, dtype=torch.float32, device=self.device)
-        self._upper = torch.as_tensor(robot.upper, dtype=torch.float32, device=self.device)
+        lo, hi = _inside_float32(robot.lower, robot.upper)
+        self._lower = torch.as_tensor(lo, device=self.device)
+        self._upper = torch.as_tensor(hi, device=self.device)
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, robot: str = "tiago_dual",
