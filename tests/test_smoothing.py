@@ -298,6 +298,18 @@ def test_idle_until_first_target_and_stop_when_targets_are_only_old():
     assert cmds[7].mode in (STOPPING, HOLDING)
 
 
+def test_wall_clock_stepping_back_does_not_keep_a_dead_stream_alive():
+    lim = _toy_limits()
+    dt = 0.01
+    sm = JointSmoother(lim, dt, SmootherConfig(stale_after_s=0.05))
+    t0 = 10_000_000_000
+    cmds = [sm.update(_traj(np.full((1, 3), 0.5), 30.0, t0), t0)]
+    # the clock jumps back 5 s and stays there: by cycles the data is stale after 50 ms
+    cmds += [sm.update(None, t0 - 5_000_000_000 + k * 10_000_000) for k in range(1, 20)]
+    assert [c.mode for c in cmds[:6]] == [TRACKING] * 6
+    assert cmds[6].mode in (STOPPING, HOLDING) and sm.counters["stale_stops"] == 1
+
+
 # ----------------------------------------------------------------------------- rejection
 
 

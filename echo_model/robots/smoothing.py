@@ -240,6 +240,7 @@ class _Accepted:
     input_capture_time_ns: int
     received_ns: int
     coef: np.ndarray | None = None  # (H-1, 7, J) per-segment cubic, see _hermite
+    received_cycle: int = 0
 
 
 def _hermite(pos: np.ndarray, fps: float) -> np.ndarray | None:
@@ -409,7 +410,7 @@ class JointSmoother:
         if target_trajectory is not None:
             self.offer(target_trajectory, now_ns)
         tgt = self._target
-        fresh = tgt is not None and now_ns - tgt.received_ns <= self._stale_ns
+        fresh = tgt is not None and self._is_fresh(tgt, now_ns)
         interventions = 0
         if fresh:
             if self._mode in (STOPPING, HOLDING):
@@ -446,10 +447,18 @@ class JointSmoother:
                 log.warning("rejected target (%s): %s; keeping the last good one "
                             "(further '%s' rejections are counted, not logged)", exc.reason, exc.detail, exc.reason)
             return False
+        acc.received_cycle = self._cycle
         self._target = acc
         self._fresh_target = True
         self._counters["targets_accepted"] += 1
         return True
+
+    def _is_fresh(self, tgt: _Accepted, now_ns: int) -> bool:
+        """Younger than stale_after by the caller's clock *and* by the count of control cycles:
+        a wall clock stepped backwards must not keep a dead stream alive, and cycles skipped
+        by an overloaded loop must not either."""
+        return (now_ns - tgt.received_ns <= self._stale_ns
+                and (self._cycle - tgt.received_cycle) * self.dt <= self.config.stale_after_s + 1e-12)
 
     # ------------------------------------------------------------------ validation
     def _validate(self, target: Any, now_ns: int) -> _Accepted:
@@ -493,7 +502,7 @@ class JointSmoother:
         except (TypeError, ValueError):
             capture = 0
         cur = self._target
-        if cur is not None and int(start) < cur.start_time_ns and now_ns - cur.received_ns <= self._stale_ns:
+        if cur is not None and int(start) < cur.start_time_ns and self._is_fresh(cur, now_ns):
             raise TargetRejected("out_of_order", f"start_time_ns {start} older than the trajectory in use ({cur.start_time_ns})")
         return _Accepted(pos, float(fps), int(start), capture, now_ns, _hermite(pos, float(fps)))
 
