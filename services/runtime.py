@@ -36,6 +36,7 @@ from services.profile import Profile, ZenohSection
 
 LATENCY_WINDOW = 2048  # samples kept per latency series (≈ 1 min at 30 Hz)
 DRAIN_BUDGET_S = 0.005  # longest run of handlers before after-drain hooks and timers get a turn
+ERROR_LOG_INTERVAL_S = 10.0  # a failing handler's traceback is logged at most this often
 PARENT_ENV = "ECHO_HRI_PARENT_PID"  # set by the launcher: a child stops when its launcher is gone
 
 
@@ -89,10 +90,15 @@ def _expand(value: Any, service: str, where: str) -> Any:
 
 def _apply_security(cfg: Any, section: ZenohSection, role: str, service: str) -> None:
     """zenoh.config / router_config passthrough and usrpwd credentials (docs/security.md)."""
+    import zenoh
+
     layers = [("zenoh.config", section.config)] + ([("zenoh.router_config", section.router_config)] if role == "router" else [])
     for where, mapping in layers:
         for path, value in mapping.items():
-            cfg.insert_json5(path, json.dumps(_expand(value, service, f"{where}.{path}")))
+            try:
+                cfg.insert_json5(path, json.dumps(_expand(value, service, f"{where}.{path}")))
+            except zenoh.ZError as exc:
+                raise ValueError(f"{where}.{path}: zenoh does not accept it ({exc})") from None
     if section.auth:
         user = _expand(section.auth["user"], service, "zenoh.auth.user")
         pw_file = _expand(section.auth["password_file"], service, "zenoh.auth.password_file")
@@ -243,6 +249,7 @@ class Service:
         self._closed = False
         self._old_handlers: dict[int, Any] = {}
         self._after_drain: list[Callable[[], None]] = []
+        self._error_logged: dict[str, float] = {}
         parent = os.environ.get(PARENT_ENV)
         self._parent_pid = int(parent) if parent and parent.isdigit() else None
 
@@ -436,7 +443,13 @@ class Service:
             fn(*args)
         except Exception:  # a bad message/handler bug must not end the service
             self.stats.count("handler_errors")
-            self.log.exception("handler %s failed", getattr(fn, "__name__", fn))
+            name = getattr(fn, "__name__", repr(fn))
+            now = time.monotonic()
+            last = self._error_logged.get(name)
+            if last is None or now - last >= ERROR_LOG_INTERVAL_S:  # a 30 Hz failure must not flood the log
+                self._error_logged[name] = now
+                self.log.exception("handler %s failed (repeats counted in handler_errors, logged every %.0f s)",
+                                   name, ERROR_LOG_INTERVAL_S)
 
     def _stats_loop(self) -> None:
         key = keys.stats(self.ns, self.name)

@@ -76,17 +76,19 @@ def test_service_health_stats_subscribe_and_rejections(zenoh_router, zenoh_port,
         pub_key = keys.skeleton(namespace, "s0", "p0")
         wait_until(lambda: probe.session.declare_publisher(pub_key).matching_status.matching, 5, what="route")
         sent = _frame(7)
-        with caplog.at_level(logging.WARNING, logger="echo.ingest"):
+        with caplog.at_level(logging.WARNING, logger="echo.ingest"):  # noqa: SIM117
             probe.put(pub_key, sent)
             for payload in (b"garbage", b"\x00\x01", b"more garbage"):
                 probe.session.put(pub_key, payload)
             probe.put(keys.skeleton(namespace, "boom", "p0"), _frame(1, scene="boom"))
+            probe.put(keys.skeleton(namespace, "boom", "p0"), _frame(2, scene="boom"))
             svc.run(duration_s=1.0)
         assert len(got) == 1
         assert np.array_equal(got[0].joints, sent.joints) and got[0].seq == 7
         counters = svc.stats.counters()
-        assert counters["received.skeleton"] == 2 and counters["rejected.skeleton"] == 3
-        assert counters["handler_errors"] == 1
+        assert counters["received.skeleton"] == 3 and counters["rejected.skeleton"] == 3
+        assert counters["handler_errors"] == 2
+        assert sum("handler <lambda> failed" in r.getMessage() for r in caplog.records) == 1  # not flooded
         rejected_logs = [r for r in caplog.records if "rejected skeleton" in r.getMessage()]
         assert len(rejected_logs) == 1 and pub_key in rejected_logs[0].getMessage()  # once per (kind, field)
         wait_until(lambda: any(m.counters.get("rejected.skeleton") == 3 for _, m, _ in stats), 3, what="stats")
