@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -280,7 +280,7 @@ IDLE, TRACKING, STOPPING, HOLDING = "idle", "tracking", "stopping", "holding"
 
 COUNTER_NAMES = (
     "cycles", "targets_accepted", "targets_rejected", "target_clamped_cycles", "target_velocity_limited_cycles",
-    "interventions", "intervention_dofs", "ruckig_errors", "brake_errors", "residual_clamps", "stale_stops", "resumes",
+    "interventions", "intervention_dofs", "ruckig_errors", "residual_clamps", "stale_stops", "resumes",
 )
 
 
