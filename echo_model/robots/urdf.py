@@ -1,5 +1,8 @@
 """Load a URDF (yourdfpy, for validation and limits) and run batched FK (pytorch-kinematics).
 
+torch and pytorch-kinematics are imported only when FK is first used, so importing the
+registry (e.g. for limits in the smoothing service) stays light.
+
 FK is built from a *kinematic-only* copy of the URDF (links and joints, nothing else): meshes,
 ``package://`` paths, gazebo and ros2_control tags never matter for retargeting and only slow
 parsing or fail on machines without the mesh packages.
@@ -14,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from echo_model.robots.config import RobotConfig, RobotLinks
 
@@ -91,10 +93,11 @@ class RobotModel:
         return out, int(np.count_nonzero(out != q))
 
     # ----------------------------------------------------------------- forward kinematics
-    def _chain(self, device: torch.device, dtype: torch.dtype):
+    def _chain(self, device, dtype):
         key = (str(device), dtype)
         if key not in self._chains:
             import pytorch_kinematics as pk
+            import torch
 
             chain = pk.build_chain_from_urdf(self._urdf_text).to(device=device, dtype=dtype)
             params = chain.get_joint_parameter_names()
@@ -107,12 +110,14 @@ class RobotModel:
             self._chains[key] = (chain, template, cols, {})
         return self._chains[key]
 
-    def fk(self, q: torch.Tensor | np.ndarray, links: tuple[str, ...] | None = None) -> torch.Tensor:
+    def fk(self, q: "torch.Tensor | np.ndarray", links: tuple[str, ...] | None = None) -> "torch.Tensor":
         """Link origins (B, L, 3) in the URDF root frame for joint vectors (B, J).
 
         Differentiable; runs on ``q``'s device and dtype (numpy input → float32 CPU tensor).
         ``links`` defaults to :attr:`semantic_links`.
         """
+        import torch
+
         if not isinstance(q, torch.Tensor):
             q = torch.as_tensor(np.asarray(q), dtype=torch.float32)
         if q.ndim != 2 or q.shape[1] != self.num_joints:
@@ -130,8 +135,10 @@ class RobotModel:
         tf = chain.forward_kinematics(th, frame_indices=frame_cache[links])
         return torch.stack([tf[l].get_matrix()[:, :3, 3] for l in links], dim=1)
 
-    def fk_body(self, q: torch.Tensor | np.ndarray, links: tuple[str, ...] | None = None) -> torch.Tensor:
+    def fk_body(self, q: "torch.Tensor | np.ndarray", links: tuple[str, ...] | None = None) -> "torch.Tensor":
         """As :meth:`fk`, rotated into the common body frame (x left, y up, z forward)."""
+        import torch
+
         p = self.fk(q, links)
         r = torch.as_tensor(self.root_to_body, dtype=p.dtype, device=p.device)
         return p @ r.T
