@@ -418,6 +418,26 @@ def test_targets_beyond_limits_are_clamped_with_margin():
 # ----------------------------------------------------------------------------- safety filter
 
 
+def test_filter_engages_with_the_real_planner_and_limits_hold(limits):
+    """A fast noisy stream past the limits with jumps makes Ruckig's step unsafe at times:
+    the filter must replace those steps (counted) and every command still holds."""
+    rng = np.random.default_rng(5)
+    dt, n = 0.001, limits.num_joints
+    mid, half = (limits.lower + limits.upper) / 2, (limits.upper - limits.lower) / 2
+    sm = JointSmoother(limits, dt)
+    p0 = sm.state[0]
+    targets, jump = {}, np.zeros(n)
+    for k in range(0, 1500, 33):
+        if k % 1000 == 0:
+            jump = rng.uniform(-1, 1, n) * half
+        t = (k * dt + np.arange(45) / 30.0)[:, None]
+        pos = mid + jump + 1.1 * half * np.sin(2 * np.pi * 0.4 * t + np.arange(n)) + rng.normal(0, 0.01, (45, n))
+        targets[k] = _traj(pos, 30.0, k * 1_000_000)
+    cmds = _run(sm, targets, 1500)
+    check_commands(p0, cmds, limits, dt)
+    assert sm.counters["interventions"] > 0 and sm.counters["residual_clamps"] == 0
+
+
 class _RoguePlanner:
     """Stands in for Ruckig and proposes steps that break the limits (fault injection)."""
 
