@@ -4,7 +4,7 @@ Measures, on CPU with ``--threads`` (default 2):
 - latency of one dyad (batch 1): p50 / p99 / mean over ``--iters`` calls;
 - throughput for batches of 8 and 32 dyads (dyads per second);
 - training time per epoch: ms per optimizer step (batch 64, forward + backward + AdamW)
-  times the steps of one epoch of ``--epoch-windows`` windows (SBU train, stride 2 = 2465).
+  times the steps of one epoch of ``--epoch-windows`` windows (SBU train, stride 2, min_future 5 = 2145).
 
 ECHO uses the shipped weights when present (speed does not depend on the weights' values);
 the AR baseline is untrained (same reason) and printed with its parameter count. Ratios are
@@ -88,7 +88,7 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=300)
     ap.add_argument("--seconds", type=float, default=2.0, help="per throughput measurement")
     ap.add_argument("--train-steps", type=int, default=6)
-    ap.add_argument("--epoch-windows", type=int, default=2465)
+    ap.add_argument("--epoch-windows", type=int, default=2145)
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--json", dest="json_out")
     args = ap.parse_args()
