@@ -199,3 +199,16 @@ def test_config_errors_name_file_and_key(tmp_path):
         reg.get("arm2")
     with pytest.raises(RobotConfigError, match="no such file"):
         Registry().register_file(tmp_path / "absent.yaml")
+
+
+@pytest.mark.skipif(example_robot_data_dir() is None or not (SHARED / "tiago_dual/tiago_dual.urdf").is_file(),
+                    reason="needs both the example-robot-data wheel and ../shared/robots/tiago_dual")
+def test_example_robot_data_tiago_matches_shared_copy():
+    erd = example_robot_data_dir() / "tiago_description/robots/tiago_dual.urdf"
+    a, b = get_robot("tiago_dual"), get_robot("tiago_dual", erd)
+    assert b.urdf_path == erd.resolve() and a.urdf_path != b.urdf_path
+    np.testing.assert_allclose(a.lower, b.lower)
+    np.testing.assert_allclose(a.upper, b.upper)
+    np.testing.assert_allclose(a.velocity, b.velocity)
+    q = torch.as_tensor(a.sample(8, np.random.default_rng(2)), dtype=torch.float64)
+    np.testing.assert_allclose(a.fk(q).numpy(), b.fk(q).numpy(), atol=1e-9)
