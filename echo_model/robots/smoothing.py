@@ -405,10 +405,10 @@ class JointSmoother:
         ``rejected.<reason>`` and the previous target stays in use.
         """
         now_ns = int(now_ns)
-        self._cycle += 1
-        self._counters["cycles"] += 1
         if target_trajectory is not None:
             self.offer(target_trajectory, now_ns)
+        self._cycle += 1
+        self._counters["cycles"] += 1
         tgt = self._target
         fresh = tgt is not None and self._is_fresh(tgt, now_ns)
         interventions = 0
@@ -447,7 +447,7 @@ class JointSmoother:
                 log.warning("rejected target (%s): %s; keeping the last good one "
                             "(further '%s' rejections are counted, not logged)", exc.reason, exc.detail, exc.reason)
             return False
-        acc.received_cycle = self._cycle
+        acc.received_cycle = self._cycle + 1  # the cycle that will first use it
         self._target = acc
         self._fresh_target = True
         self._counters["targets_accepted"] += 1
