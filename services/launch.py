@@ -119,12 +119,15 @@ class Launcher:
                 self.out.flush()
 
     def start(self) -> None:
-        self._open_health()
-        for child in self.children:
+        # The router first, then our own health session: in client mode that session can only
+        # open once a router listens (on a hub host, the one we are about to start).
+        for child in (c for c in self.children if c.kind == "router"):
             self._spawn(child)
-            if child.kind == "router" and self.profile.zenoh.router:
-                if not _wait_tcp(self.profile.zenoh.router, 15.0):
-                    log.warning("router endpoint %s not accepting connections yet", self.profile.zenoh.router)
+            if self.profile.zenoh.router and not _wait_tcp(self.profile.zenoh.router, 15.0):
+                log.warning("router endpoint %s not accepting connections yet", self.profile.zenoh.router)
+        self._open_health()
+        for child in (c for c in self.children if c.kind != "router"):
+            self._spawn(child)
 
     def supervise_once(self) -> None:
         """Reap crashed children and restart those whose backoff has passed."""

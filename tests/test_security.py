@@ -29,7 +29,7 @@ from helpers import REPO_ROOT, ServiceProcess, free_port, unique_namespace, wait
 
 SECURE_PROFILE = REPO_ROOT / "deploy" / "secure" / "lab.yaml"
 OPENSSL = shutil.which("openssl") or "/usr/bin/openssl"
-USERS = ("router", "ingest", "forecast_a", "forecast_b", "retarget", "smooth", "recorder", "client", "intruder")
+USERS = ("router", "ingest", "forecast", "retarget", "smooth", "recorder", "client", "intruder")
 
 pytestmark = pytest.mark.skipif(not Path(OPENSSL).exists(), reason="openssl CLI not available to generate test certificates")
 

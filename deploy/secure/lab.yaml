@@ -12,6 +12,7 @@
 #
 # On each host: ECHO_HRI_SECRETS=/etc/echo-hri/secrets \
 #   echo-hri launch deploy/secure/lab.yaml --host <name> --set zenoh.router=tls/<hub-ip>:7447
+# (the launcher's own health session authenticates as user `client`: give the hub a client.pw).
 namespace: lab
 zenoh:
   mode: client                      # everything routes through the router: the ACL sees every put
@@ -63,18 +64,16 @@ zenoh:
         - {rules: [declare, deliver, publish_data], subjects: [any_authenticated]}
         - {rules: [publish_target], subjects: [retargeters]}
         - {rules: [publish_command], subjects: [smoothers]}
-scenes: {count: 8, persons: [p0, p1], prefix: room}
+scenes: {count: 2, persons: [p0, p1], prefix: room}
 robot: {name: tiago_dual, stands_in_for: p1, scene: room0}
 services:
-  router:     {}
-  ingest:     {source: "synthetic?n=32&seed=1&duration=6", rate_hz: 30}
-  forecast_a: {kind: forecast, scenes: "shard 0/2", checkpoint: default}
-  forecast_b: {kind: forecast, scenes: "shard 1/2", checkpoint: default}
-  retarget:   {checkpoint: default}
-  smooth:     {rate_hz: 200, stale_after_ms: 300}
-  recorder:   {out: "recordings/{namespace}-{time}.mcap", chunk_ms: 100}
-hosts:
-  hub:     [router, ingest, recorder]
-  gpu1:    [forecast_a]
-  gpu2:    [forecast_b]
-  robot:   [retarget, smooth]
+  router:   {}
+  ingest:   {source: "synthetic?n=8&seed=1&duration=6", rate_hz: 30}
+  forecast: {checkpoint: default}
+  retarget: {checkpoint: default}
+  smooth:   {rate_hz: 200, stale_after_ms: 300}
+  recorder: {out: "recordings/{namespace}-{time}.mcap", chunk_ms: 100}
+hosts:                              # tests/test_multihost.py runs exactly this split in netns hosts
+  hub:     [router, recorder]
+  sensors: [ingest]
+  robot:   [forecast, retarget, smooth]
