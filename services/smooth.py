@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from services.profile import Profile, ProfileError, SmoothConfig
 
 log = logging.getLogger("echo.smooth")
@@ -87,10 +89,24 @@ class _Loop:
     last_sync: float = 0.0
 
 
-def to_command(cmd: Any, robot: str, joint_names: list[str], seq: int, stamp_ns: int) -> Any:
+def float32_bounds(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The widest float32 interval inside [lower, upper]: the wire carries float32 positions, and
+    rounding a command that sits on a limit must not put it a hair outside."""
+    lo = lower.astype(np.float32)
+    hi = upper.astype(np.float32)
+    lo = np.where(lo.astype(np.float64) < lower, np.nextafter(lo, np.float32(np.inf)), lo)
+    hi = np.where(hi.astype(np.float64) > upper, np.nextafter(hi, np.float32(-np.inf)), hi)
+    return lo.astype(np.float32), hi.astype(np.float32)
+
+
+def to_command(cmd: Any, robot: str, joint_names: list[str], seq: int, stamp_ns: int,
+               bounds32: tuple[np.ndarray, np.ndarray] | None = None) -> Any:
     from protocol.messages import JointCommand
 
-    return JointCommand(robot=robot, joint_names=joint_names, positions=cmd.positions.astype("float32"),
+    pos = cmd.positions.astype(np.float32)
+    if bounds32 is not None:
+        pos = np.minimum(np.maximum(pos, bounds32[0]), bounds32[1])
+    return JointCommand(robot=robot, joint_names=joint_names, positions=pos,
                         velocities=cmd.velocities.astype("float32"), accelerations=cmd.accelerations.astype("float32"),
                         stamp_ns=stamp_ns, input_capture_time_ns=int(cmd.input_capture_time_ns), seq=seq,
                         stopping=bool(cmd.stopping))
@@ -126,6 +142,7 @@ def _control_loop(svc: Any, smoother: Any, mailbox: TargetMailbox, robot: str, j
     period = smoother.dt
     state = _Loop(synced=dict.fromkeys(smoother.counters, 0), last_sync=time.perf_counter())
     logged: set[str] = set()
+    bounds32 = float32_bounds(smoother.limits.lower, smoother.limits.upper)
     start = time.perf_counter()
     end = None if duration_s is None else start + duration_s
     deadline = start
@@ -145,7 +162,7 @@ def _control_loop(svc: Any, smoother: Any, mailbox: TargetMailbox, robot: str, j
             _log_rejection(svc, smoother, target_key, logged)
         cmd = smoother.update(None, now_ns)
         state.seq += 1
-        publisher.put(encode(to_command(cmd, robot, joint_names, state.seq, now_ns)))
+        publisher.put(encode(to_command(cmd, robot, joint_names, state.seq, now_ns, bounds32)))
         svc.stats.count("published.command")
         svc.stats.count("cycles")
         if cmd.new_target and cmd.input_capture_time_ns:

@@ -53,6 +53,21 @@ def test_profile_errors_name_the_key(tmp_path, namespace, zenoh_port, tiago_limi
         build_smoother(profile({"limits": {"typo": 1}}))
 
 
+def test_float32_wire_positions_stay_inside_the_limits():
+    from echo_model.robots.smoothing import SmoothedCommand
+    from services.smooth import float32_bounds, to_command
+
+    lower = np.array([-2.0943951023931953, 0.0, -1.1780972450961724])
+    upper = np.array([2.0943951023931953, 0.35, 1.5707963267948966])
+    assert (np.float32(upper).astype(np.float64) > upper).any()  # plain rounding would leave them
+    b32 = float32_bounds(lower, upper)
+    for p in (lower, upper):
+        cmd = SmoothedCommand(p.copy(), np.zeros(3), np.zeros(3), "tracking", False, 0, 1)
+        wire = to_command(cmd, "r", ["a", "b", "c"], 1, 1, b32).positions.astype(np.float64)
+        assert (wire >= lower).all() and (wire <= upper).all()
+        np.testing.assert_allclose(wire, p, atol=1e-6)
+
+
 def test_smooth_service_tracks_targets_stops_when_stale_and_counts(tmp_path, namespace, zenoh_port, tiago_limits):
     from protocol import keys
     from protocol.messages import JointTarget
@@ -123,7 +138,7 @@ def test_smooth_service_tracks_targets_stops_when_stale_and_counts(tmp_path, nam
     V = np.array([m.velocities for m in msgs], dtype=np.float64)
     A = np.array([m.accelerations for m in msgs], dtype=np.float64)
     tol = 1e-5
-    assert (P >= lim.lower - tol).all() and (P <= lim.upper + tol).all()
+    assert (P >= lim.lower).all() and (P <= lim.upper).all()  # exactly: float32 bounds are inside
     assert (np.abs(V) <= lim.max_velocity * (1 + 1e-5) + tol).all()
     assert (np.abs(A) <= lim.max_acceleration * (1 + 1e-5) + tol).all()
     contiguous = np.diff(seqs) == 1  # finite differences only across commands that all arrived
