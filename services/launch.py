@@ -35,6 +35,7 @@ BACKOFF_START_S = 0.2
 BACKOFF_MAX_S = 5.0
 STABLE_AFTER_S = 10.0
 STOP_GRACE_S = 8.0
+HEALTHY_WAIT_S = 60.0
 
 
 @dataclass
@@ -146,17 +147,33 @@ class Launcher:
                 child.restarts += 1
                 self._spawn(child)
 
-    def run(self, duration_s: float | None = None) -> None:
-        """Supervise until a signal, ``stop()`` or ``duration_s``; then stop everything."""
+    def run(self, duration_s: float | None = None, from_healthy: bool = False) -> None:
+        """Supervise until a signal, ``stop()`` or ``duration_s``; then stop everything.
+
+        ``from_healthy``: the duration starts once every service's token is up (at most
+        ``HEALTHY_WAIT_S`` after launch), so a short demo is not spent importing torch.
+        """
         old = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda s, f: self._on_signal(s))
-        deadline = None if duration_s is None else time.monotonic() + duration_s
+        started = time.monotonic()
+        deadline = None if duration_s is None or from_healthy else started + duration_s
         try:
             self.start()
             while not self._stop.is_set():
-                if deadline is not None and time.monotonic() >= deadline:
+                now = time.monotonic()
+                if deadline is None and duration_s is not None:
+                    names = {c.name for c in self.children}
+                    if names <= {n for n, up in self.health().items() if up}:
+                        log.info("all %d services healthy after %.1f s; running %.1f s", len(names), now - started,
+                                 duration_s)
+                        deadline = now + duration_s
+                    elif now - started >= HEALTHY_WAIT_S:
+                        log.warning("not all services healthy after %.0f s; running %.1f s anyway", HEALTHY_WAIT_S,
+                                    duration_s)
+                        deadline = now + duration_s
+                if deadline is not None and now >= deadline:
                     log.info("duration %.1f s reached", duration_s)
                     break
                 self.supervise_once()
@@ -279,10 +296,11 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
     names = profile.services_for_host(host)
     rec_names = [n for n in names if profile.services[n].kind == "recorder"]
     if summary and rec_names:
-        from services.recorder import output_path
+        from services.recorder import output_path, unique_path
 
         name = rec_names[0]
-        recording = output_path(profile.services[name].out, profile.namespace, name).resolve()
+        # A concrete, not yet existing file, so the summary scores this run's recording.
+        recording = unique_path(output_path(profile.services[name].out, profile.namespace, name).resolve())
         recording.parent.mkdir(parents=True, exist_ok=True)
         extra[name] = [f"services.{name}.out='{recording}'"]
     launcher = Launcher(profile_path, overrides, host, out=out, extra_overrides=extra)
@@ -293,7 +311,7 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
 
         state = MonitorState(profile.namespace)
         launcher.on_session.append(lambda session: subs.extend(watch_streams(session, state)))
-    launcher.run(duration_s)
+    launcher.run(duration_s, from_healthy=summary)
     if not summary:
         return {}
     report: dict[str, Any] = {"latency_ms": {}, "streams": {}, "restarts": {c.name: c.restarts for c in launcher.children}}

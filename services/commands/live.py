@@ -107,7 +107,7 @@ def register(app: typer.Typer) -> None:
     def launch_cmd(
         profile: Path = typer.Argument(..., help="Deploy profile YAML, e.g. deploy/demo.yaml."),
         set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value (YAML-typed)."),
-        duration: Optional[float] = typer.Option(None, "--duration", help="Stop everything after S seconds."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Stop everything after S seconds (with --summary: S seconds after all services are up)."),
         host: Optional[str] = typer.Option(None, "--host", help="Start only the services `hosts.<HOST>` lists."),
         summary: bool = typer.Option(False, "--summary", help="End with stage latencies and forecast accuracy."),
     ) -> None:
@@ -119,7 +119,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("demo")
     def demo_cmd(
-        duration: float = typer.Option(20.0, "--duration", help="Seconds to run."),
+        duration: float = typer.Option(20.0, "--duration", help="Seconds to run once every service is up."),
         set_: list[str] = typer.Option([], "--set", help="Override a key of deploy/demo.yaml."),
     ) -> None:
         """Synthetic two-person scene → forecast → retarget TIAGo++ → smooth, recorded; then a summary."""
