@@ -4,8 +4,9 @@
   then the services in profile order;
 * each child is ``echo-hri run <name> --profile P [--set ...]`` in its own process group, its
   output prefixed with ``[name]`` on our stdout;
-* a child that exits while we are not stopping is restarted after a backoff (``0.2 s``, doubling
-  to ``5 s``; back to 0.2 s once it has stayed up ``10 s``);
+* a child that crashes (non-zero exit or a signal) is restarted after a backoff (``0.2 s``,
+  doubling to ``5 s``; back to 0.2 s once it has stayed up ``10 s``); one that exits 0 by itself
+  (a finished source) is left finished;
 * health comes from the liveliness tokens ``echo/<ns>/health/<service>``: changes are logged and
   ``Launcher.health()`` says which services are alive now;
 * SIGINT/SIGTERM or ``duration_s`` → SIGTERM to every child (router last), SIGKILL after a grace.
@@ -49,6 +50,7 @@ class Child:
     backoff_s: float = BACKOFF_START_S
     restart_at: float | None = None
     exits: list[int] = field(default_factory=list)
+    finished: bool = False  # exited 0 on its own: not restarted
     reader: threading.Thread | None = None
 
 
@@ -134,9 +136,15 @@ class Launcher:
         """Reap crashed children and restart those whose backoff has passed."""
         now = time.monotonic()
         for child in self.children:
+            if child.finished:
+                continue
             if child.proc is not None and child.proc.poll() is not None and child.restart_at is None:
                 code = child.proc.returncode
                 child.exits.append(code)
+                if code == 0:  # stopped by itself (e.g. a source with loop: false): done, not a crash
+                    child.finished = True
+                    log.info("%s finished (exit 0 after %.1f s); not restarting", child.name, now - child.started_at)
+                    continue
                 if now - child.started_at >= STABLE_AFTER_S:
                     child.backoff_s = BACKOFF_START_S
                 child.restart_at = now + child.backoff_s

@@ -83,3 +83,20 @@ def test_cli_errors_are_one_line(tmp_path, namespace, zenoh_port, args, message)
     assert res.returncode == 2
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and message in lines[0], res.stderr
+
+
+def test_a_service_that_finishes_is_not_restarted(tmp_path, namespace, zenoh_port):
+    profile = write_profile(tmp_path, namespace, zenoh_port,
+                            {"router": {}, "ingest": {"source": "synthetic?n=1&seed=0&duration=1", "loop": False}},
+                            name="p.yaml")
+    launcher = Launcher(profile, out=io.StringIO())
+    runner = threading.Thread(target=launcher.run, daemon=True)
+    runner.start()
+    try:
+        ingest = launcher.children[1]
+        wait_until(lambda: ingest.finished, 60, what="ingest finished its one clip")
+        time.sleep(1.0)
+        assert ingest.exits == [0] and ingest.restarts == 0 and launcher.children[0].proc.poll() is None
+    finally:
+        launcher.stop()
+        runner.join(30)
