@@ -115,3 +115,24 @@ def test_lr_schedule_warmup_then_decay():
     f = lr_lambda(5, 0.9)
     assert [round(f(e), 6) for e in range(7)] == [0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 0.9]
     assert math.isclose(f(10), 0.9 ** 5)
+
+
+def test_cli_train_on_a_tiny_synthetic_spec(tmp_path):
+    from typer.testing import CliRunner
+
+    from services.cli import app
+
+    out = tmp_path / "cli.pt"
+    sets = [a for k, v in TINY.items() for a in ("--set", f"{k}={v}")]
+    r = CliRunner().invoke(app, ["train", "--data", "synthetic?n=2&seed=0", "--out", str(out), "--epochs", "1",
+                                 "--stride", "8", "--threads", "1", "--loss", "bone=0.2", *sets])
+    assert r.exit_code == 0, r.output
+    assert "1 epochs" in r.output
+    ck = ckpt_io.load(out)
+    assert ck.data == ["synthetic?n=2&seed=0"] and ck.config.d_model == 32
+    assert ck.meta["train_config"]["loss"]["bone"] == 0.2
+    assert ck.meta["command"].startswith("echo-hri train")
+    bad = CliRunner().invoke(app, ["train", "--data", "synthetic?n=1", "--out", str(out), "--loss", "nope=1"])
+    assert bad.exit_code != 0 and "nope" in bad.output
+    bad = CliRunner().invoke(app, ["train", "--data", "nosuch:x", "--out", str(out)])
+    assert bad.exit_code == 2 and "nosuch" in bad.output

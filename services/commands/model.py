@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import shlex
-import sys
 from typing import Optional
 
 import typer
@@ -26,9 +25,28 @@ def _parse_kv(items: list[str], what: str) -> dict:
     return out
 
 
+def _command_line(ctx: typer.Context, name: str) -> str:
+    """The current command as a reproducible ``echo-hri ...`` line (non-default options only)."""
+    parts = ["echo-hri", name]
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if value == param.default or value is None or value == () or value == []:
+            continue
+        flag = param.opts[0]
+        if isinstance(value, bool):
+            parts.append(flag if value else (param.secondary_opts or [flag])[0])
+        elif isinstance(value, (list, tuple)):
+            for v in value:
+                parts += [flag, shlex.quote(str(v))]
+        else:
+            parts += [flag, shlex.quote(str(value))]
+    return " ".join(parts)
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def train(
+        ctx: typer.Context,
         data: str = typer.Option(..., "--data", help="Data spec(s), ';'-separated, e.g. 'sbu?split=train'."),
         out: str = typer.Option(..., "--out", help="Checkpoint to write (a .resume sidecar is kept while running)."),
         epochs: int = typer.Option(30, "--epochs", min=1),
@@ -68,7 +86,7 @@ def register(app: typer.Typer) -> None:
             loss=loss_weights, model_config=_parse_kv(set_, "--set"),
             val_data=[s.strip() for s in val.split(";") if s.strip()] if val else [], init=init, resume=resume,
             half=half, keep_state=keep_state, threads=threads, max_minutes=max_minutes,
-            command="echo-hri " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+            command=_command_line(ctx, "train"),
         )
         try:
             summary = run_train(cfg)
