@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -162,9 +162,12 @@ class Scheduler:
         return sum(1 for st in self.scenes.values() if st.newest_ns and st.newest_ns >= newest - self.stale_ns)
 
 
-def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> list[tuple[Job, np.ndarray, float, int]]:
-    """Group jobs by person count, one ``predict`` per group (chunked by ``max_batch``)."""
-    out = []
+def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> Iterator[tuple[Job, np.ndarray, float, int]]:
+    """Group jobs by person count, one ``predict`` per group (chunked by ``max_batch``).
+
+    Yields ``(job, prediction (P, H, 22, 3), inference ms, batch size)`` chunk by chunk, so the
+    first chunk's forecasts can be published before the next chunk runs.
+    """
     for p in (2, 1):
         group = [j for j in jobs if len(j.persons) == p]
         for i in range(0, len(group), max_batch):
@@ -173,8 +176,8 @@ def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> list[tuple[
             t0 = time.perf_counter()
             pred = forecaster.predict(obs, [j.intent or None for j in chunk])
             ms = (time.perf_counter() - t0) * 1e3
-            out.extend((j, pred[k], ms, len(chunk)) for k, j in enumerate(chunk))
-    return out
+            for k, j in enumerate(chunk):
+                yield j, pred[k], ms, len(chunk)
 
 
 def load_forecaster(cfg: ForecastConfig) -> Any:
@@ -246,7 +249,7 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         svc.subscribe(keys.all_skeletons(svc.ns, scene.id), on_skeleton)
         svc.subscribe(keys.intent(svc.ns, scene.id), on_intent)
     svc.after_drain(flush)
-    svc.every(sched.grace_s / 2, flush)  # scenes waiting out the grace period
+    svc.every(max(sched.grace_s / 2, 0.005), flush)  # scenes waiting out the grace period
     try:
         svc.run(duration_s)
     finally:

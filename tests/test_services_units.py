@@ -147,7 +147,7 @@ def test_run_batches_one_call_per_person_count(tiny_forecaster):
     real = f.predict
     f.predict = lambda obs, intents: (calls.append(obs.shape), real(obs, intents))[1]
     try:
-        out = run_batches(f, jobs, max_batch=2)
+        out = list(run_batches(f, jobs, max_batch=2))
     finally:
         f.predict = real
     assert calls == [(2, 2, f.observe_frames, 22, 3), (1, 2, f.observe_frames, 22, 3), (2, 1, f.observe_frames, 22, 3)]
