@@ -301,11 +301,14 @@ def main() -> int:
           f"load average {load0[0]:.1f} (logs in {tmp})", flush=True)
     p1 = part1(args, ckpt, rt_ckpt, tmp)
     print("\nPart 1 — one dyad at 30 Hz, all services (ms, capture → first message using it, at a subscriber)")
-    print(f"{'stage':<22} {'p50':>8} {'p99':>8} {'max':>8} {'count':>6}")
+    print(f"{'stage':<22} {'p50':>8} {'p99':>8} {'max':>8} {'count':>6} {'p50/hop':>8} {'p99/hop':>8}")
+    hop = p1["bare_zenoh_hop"]
+    fmt = lambda v: f"{'-':>8}" if v is None else f"{v:8.2f}"  # noqa: E731
+    ratio = lambda a, b: None if a is None or not b else a / b  # noqa: E731
     for k in ("bare_zenoh_hop", "capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command"):
         s = p1[k]
-        fmt = lambda v: "-" if v is None else f"{v:8.2f}"  # noqa: E731
-        print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6}")
+        print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
+              f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
     if not p1["smooth_installed"]:
         print("(services.smooth not installed: no command stage)")
     p2: list[dict] = []
