@@ -100,3 +100,44 @@ def test_a_service_that_finishes_is_not_restarted(tmp_path, namespace, zenoh_por
     finally:
         launcher.stop()
         runner.join(30)
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = open(f"/proc/{pid}/task/{pid}/children").read()
+    except OSError:
+        pytest.skip("/proc/<pid>/task/<pid>/children not available here")
+    return [int(x) for x in text.split()]
+
+
+def test_children_stop_when_the_launcher_is_killed(tmp_path, namespace, zenoh_port):
+    from helpers import ServiceProcess
+
+    profile = write_profile(tmp_path, namespace, zenoh_port, {"router": {}}, name="p.yaml")
+    launcher = ServiceProcess(["launch", str(profile)], tmp_path / "launch.log")
+    kids: list[int] = []
+    try:
+        kids = wait_until(lambda: _children(launcher.pid), 30, what="the router child")
+        probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+        try:
+            wait_until(lambda: probe.alive_tokens(keys.all_health(namespace)), 30, what="router token")
+        finally:
+            probe.close()
+        launcher.signal(signal.SIGKILL)  # no chance to stop its children
+        launcher.proc.wait(5)
+
+        def gone(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            return open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+        wait_until(lambda: all(gone(k) for k in kids), 5, what="orphaned children to stop")
+    finally:
+        launcher.stop()
+        for k in kids:  # only if the test failed: do not leave an orphan behind
+            try:
+                os.kill(k, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
