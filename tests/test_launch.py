@@ -134,9 +134,10 @@ def test_children_stop_when_the_launcher_is_killed(tmp_path, namespace, zenoh_po
             return open(f"/proc/{pid}/stat").read().split()[2] == "Z"
 
         wait_until(lambda: all(gone(k) for k in kids), 5, what="orphaned children to stop")
+        kids = []  # gone: their pids may be reused, never signal them again
     finally:
         launcher.stop()
-        for k in kids:  # only if the test failed: do not leave an orphan behind
+        for k in kids:  # only when the test failed: do not leave our orphan behind
             try:
                 os.kill(k, signal.SIGKILL)
             except ProcessLookupError:
