@@ -35,7 +35,15 @@ def _obs(b: int, seed: int = 0) -> torch.Tensor:
     return x
 
 
+def _infer(model):
+    """The inference call: ECHO skips its training-only individual decode, as the Forecaster does."""
+    if isinstance(model, EchoModel):
+        return lambda obs, emb, has: model(obs, emb, has, need_ind=False)
+    return model
+
+
 def latency_ms(model, iters: int, text: bool) -> dict:
+    model = _infer(model)
     obs = _obs(1)
     emb, has = (torch.randn(1, 384), torch.tensor([True])) if text else (None, None)
     times = []
@@ -51,6 +59,7 @@ def latency_ms(model, iters: int, text: bool) -> dict:
 
 
 def throughput(model, batch: int, seconds: float, text: bool) -> float:
+    model = _infer(model)
     obs = _obs(batch)
     emb, has = (torch.randn(batch, 384), torch.ones(batch, dtype=torch.bool)) if text else (None, None)
     n = 0

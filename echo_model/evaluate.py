@@ -50,11 +50,14 @@ def default_horizons(durations_s: list[float], observe_s: float) -> list[float]:
 def _predict(model, obs: np.ndarray, texts: list[str], horizon: int, text_encoder, batch_size: int = 256) -> np.ndarray:
     import torch
 
+    from echo_model.model import EchoModel
+
     out = []
     with torch.inference_mode():
         for s in range(0, len(obs), batch_size):
             emb, has = text_encoder.batch([t or None for t in texts[s:s + batch_size]])
-            pred = model(torch.from_numpy(obs[s:s + batch_size]), emb, has)["pred"]
+            kw = {"need_ind": False} if isinstance(model, EchoModel) else {}
+            pred = model(torch.from_numpy(obs[s:s + batch_size]), emb, has, **kw)["pred"]
             out.append(pred[:, :, :horizon].numpy())
     return np.concatenate(out) if out else np.zeros((0, *obs.shape[1:2], horizon, 22, 3), np.float32)
 

@@ -71,5 +71,6 @@ class Forecaster:
         emb, has = self._intent_batch(intents)
         with torch.inference_mode():
             x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            pred = self.model(x, emb, has)["pred"]
+            kw = {"need_ind": False} if self.checkpoint.kind == "echo" else {}  # inference needs no L_ind branch
+            pred = self.model(x, emb, has, **kw)["pred"]
         return pred.cpu().numpy().astype(np.float32, copy=False)

@@ -251,7 +251,10 @@ class EchoModel(nn.Module):
         self.refine_1 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
         self.out_norm = nn.LayerNorm(d)
 
-    def forward(self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None) -> dict[str, Tensor]:
+    def forward(
+        self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None, need_ind: bool = True
+    ) -> dict[str, Tensor]:
+        """``need_ind=False`` (inference) skips decoding the individual forecast (~7 % of the work)."""
         c = self.config
         if obs.ndim != 5 or obs.shape[2] != c.observe or obs.shape[3:] != (c.num_joints, 3):
             raise ValueError(f"obs must be (B, P, {c.observe}, {c.num_joints}, 3), got {tuple(obs.shape)}")
@@ -285,7 +288,7 @@ class EchoModel(nn.Module):
             for block in self.temporal:
                 h = block(h)
         h = h.reshape(b, p, c.window, -1)
-        ind = self._decode(h, last)
+        ind = self._decode(h, last) if (need_ind or p == 1) else None
         if p == 1:
             pred = ind
         else:
@@ -295,8 +298,14 @@ class EchoModel(nn.Module):
                 h1 = blk1(h1, h0)  # person 1 queries the refined person 0
             pred = self._decode(torch.stack([h0, h1], dim=1), last)
         if c.person_frame:
-            pred, ind = from_frame(pred, origin, rot), from_frame(ind, origin, rot)
-        return {"pred": pred, "ind": ind}
+            pred = from_frame(pred, origin, rot)
+            ind = pred if p == 1 else (from_frame(ind, origin, rot) if ind is not None else None)
+        elif p == 1:
+            ind = pred
+        out = {"pred": pred}
+        if ind is not None:
+            out["ind"] = ind
+        return out
 
     def _text_token(self, b: int, p: int, text_emb: Tensor | None, has_text: Tensor | None, like: Tensor) -> Tensor:
         token = self.no_intent.expand(b, -1)
@@ -308,10 +317,11 @@ class EchoModel(nn.Module):
         return token.repeat_interleave(p, dim=0)[:, None]  # (B*P, 1, D)
 
     def _decode(self, h: Tensor, last: Tensor) -> Tensor:
-        out = self.decoder(self.out_norm(h))  # (B, P, T, J, 3)
-        if self.config.use_dct:
-            out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)
-        out = out[:, :, self.config.observe:]
+        if self.config.use_dct:  # every coefficient shapes every frame: decode all, then IDCT
+            out = self.decoder(self.out_norm(h))  # (B, P, T, J, 3)
+            out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)[:, :, self.config.observe:]
+        else:  # the decoder is per frame: decode only the future frames
+            out = self.decoder(self.out_norm(h[:, :, self.config.observe:]))
         if self.config.residual_last_pose:
             out = out + last
         return out

@@ -185,6 +185,17 @@ def test_untrained_model_starts_at_zero_velocity():
     assert torch.allclose(pred, obs[:, :, -1:].expand_as(pred), atol=1e-5)
 
 
+@pytest.mark.parametrize("cfg", [SMALL, replace(SMALL, use_dct=True)])
+def test_inference_without_ind_gives_the_same_forecast(cfg):
+    m = _model(cfg)
+    obs = _skeleton_batch(2)
+    with torch.no_grad():
+        full, fast = m(obs), m(obs, need_ind=False)
+    assert "ind" not in fast
+    assert torch.allclose(full["pred"], fast["pred"], atol=1e-6)
+    assert torch.equal(m(obs[:, :1], need_ind=False)["pred"], m(obs[:, :1], need_ind=False)["ind"])
+
+
 def test_dct_matrix_is_orthonormal():
     d = dct_matrix(60)
     assert torch.allclose(d @ d.T, torch.eye(60), atol=1e-5)
