@@ -117,9 +117,9 @@ def test_cli_eval_sbu_with_shipped_weights(tmp_path):
     res = json.loads(out.read_text())
     assert res["horizons_s"] == [0.2, 0.5, 1.0]  # SBU clips cannot hold 1.5 s after 0.5 s
     methods = res["methods"]
-    assert {"echo", "zero_velocity", "constant_velocity"} <= set(methods)
-    # The shipped weights must keep beating both simple baselines at >= 0.5 s.
+    assert {"echo", "zero_velocity", "constant_velocity", "mlp"} <= set(methods)  # both weights are shipped
+    # The shipped weights must keep beating every baseline on JPE at >= 0.5 s.
     for i, h in enumerate(res["horizons_s"]):
         if h >= 0.5:
-            assert methods["echo"]["JPE"][i] < methods["zero_velocity"]["JPE"][i]
-            assert methods["echo"]["JPE"][i] < methods["constant_velocity"]["JPE"][i]
+            for base in ("zero_velocity", "constant_velocity", "mlp"):
+                assert methods["echo"]["JPE"][i] < methods[base]["JPE"][i], (h, base, methods)
