@@ -7,9 +7,9 @@ writes the checkpoint plus a ``.resume`` sidecar (optimizer, schedule, RNG) so `
 continues an interrupted run bit-for-bit in data order; the sidecar is removed when the
 run completes unless ``keep_state``.
 
-Note: with ``person_frame=True`` ECHO is invariant to rotations about Y by construction, so
-the rotation augmentation only matters for the ``person_frame=False`` variant and the MLP's
-world-space bookkeeping; it is kept on because it costs nothing and guards those.
+Note: with ``person_frame=True`` ECHO (and the MLP, which uses per-person frames) is invariant
+to rotations about Y by construction, so the rotation augmentation only matters for the
+``person_frame=False`` variant; it is kept on because it costs nothing and guards that one.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from echo_model import checkpoint as ckpt_io
-from echo_model.losses import LossWeights, echo_loss, pose_mse
+from echo_model.losses import LossWeights, echo_loss
 from protocol.layouts import INTERGEN22_JOINTS
 
 log = logging.getLogger("echo_model.train")
@@ -340,4 +340,4 @@ def _save(cfg: TrainConfig, model, model_cfg, history: list[dict], elapsed: floa
     ckpt_io.save(cfg.out, ckpt, half=cfg.half)
 
 
-__all__ = ["TrainConfig", "train", "augment", "lr_lambda", "masked_jpe_mm", "pose_mse"]
+__all__ = ["TrainConfig", "train", "augment", "lr_lambda", "masked_jpe_mm"]
