@@ -51,20 +51,15 @@ def forecast(ns: str, scene: str, persons: list[str], joints: np.ndarray, input_
 
 
 # ----------------------------------------------------------------------------- zenoh helpers
-import socket  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
 import yaml  # noqa: E402
 
+from tests.helpers import free_port  # noqa: F401  (re-exported for the recording tests)
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def write_profile(path: Path, ns: str, listen_port: int, connect: list[str] | None = None, **services: dict) -> Path:

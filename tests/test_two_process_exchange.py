@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import socket
 import subprocess
 import sys
 import uuid
@@ -24,6 +23,7 @@ from protocol import keys  # noqa: E402
 from protocol.codec import decode, encode  # noqa: E402
 from protocol.layouts import LAYOUTS  # noqa: E402
 from protocol.messages import SkeletonFrame  # noqa: E402
+from tests.helpers import free_port  # noqa: E402
 
 PEER = Path(__file__).resolve().parent / "zenoh_skeleton_peer.py"
 _spec = importlib.util.spec_from_file_location("zenoh_skeleton_peer", PEER)
@@ -32,12 +32,6 @@ _spec.loader.exec_module(_peer)
 read_records, write_records = _peer.read_records, _peer.write_records
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 60
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _frames(ns: str) -> list[tuple[str, SkeletonFrame]]:
@@ -64,7 +58,7 @@ def _frames(ns: str) -> list[tuple[str, SkeletonFrame]]:
 @pytest.mark.timeout(150)
 def test_two_processes_exchange_skeleton_frames_bit_for_bit(tmp_path: Path):
     ns = f"test{uuid.uuid4().hex[:10]}"
-    port = _free_port()
+    port = free_port()
     sent = _frames(ns)
     frames_file, out_file = tmp_path / "frames.bin", tmp_path / "received.bin"
     write_records(frames_file, [(key, encode(frame)) for key, frame in sent])
