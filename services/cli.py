@@ -104,6 +104,8 @@ def main() -> None:
     except Exception as exc:
         if not _user_error(exc) or any(a in ("-v", "--verbose") for a in sys.argv[1:]):
             raise
-        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        # KeyError's own str() is the quoted key; subclasses with a message define __str__.
+        plain_key_error = isinstance(exc, KeyError) and type(exc).__str__ is KeyError.__str__
+        text = exc.args[0] if plain_key_error and exc.args else str(exc)
         typer.echo(f"error: {text}", err=True)
         sys.exit(2)

@@ -150,3 +150,8 @@ def test_broken_urdf_names_the_file_and_the_problem(tmp_path: Path) -> None:
     no_joints.write_text('<robot name="tiago_dual"><link name="base_link"/></robot>')
     assert_clear_error(cli("retarget", "train", "--robots", "tiago_dual", "--robot-path", str(no_joints), "--steps", "1",
                            "--out", str(tmp_path / "x.pt")), str(no_joints), "arm_left_1_joint")
+
+
+def test_unknown_robot_names_the_robot_and_the_registered_ones() -> None:
+    proc = cli("retarget", "eval", "--robot", "nosuchbot", "--data", "synthetic?n=1")
+    assert_clear_error(proc, "nosuchbot", "tiago_dual", "jvrc1")
