@@ -35,6 +35,7 @@ log = logging.getLogger("echo.ingest")
 class _Cursor:
     clip: int
     frame: int = 0
+    plays: int = 0  # how many clips this scene has played: it tags frames with the clip they belong to
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
 
 
@@ -43,7 +44,9 @@ class Playback:
 
     Scene i starts at clip i (so scenes differ); when a clip ends the next one follows, shifted
     on the floor so that the pair's centre continues where the previous clip left it: a live
-    scene never teleports, and forecasts across clip boundaries stay meaningful.
+    scene never teleports, and forecasts across clip boundaries stay meaningful. Poses still
+    jump at a switch, which no forecaster can predict: frames carry ``source#<play index>``
+    (``clip_tag``) so an offline evaluation can leave out futures that cross a switch.
     """
 
     def __init__(self, clips: list[InteractionSequence], scenes: list[Scene], loop: bool = True) -> None:
@@ -60,6 +63,10 @@ class Playback:
         c = clip.joints[:, t, 0].mean(axis=0)  # mean pelvis of the persons
         return np.array([c[0], 0.0, c[2]], np.float32)
 
+    def clip_tag(self, scene_id: str) -> int:
+        """Index of the clip the scene's latest frames came from (counts every switch)."""
+        return self.cursors[scene_id].plays
+
     def step(self) -> list[tuple[Scene, str, np.ndarray, np.ndarray]]:
         """The frame of every (scene, person) for this tick, then advance."""
         out = []
@@ -74,6 +81,7 @@ class Playback:
                 nxt %= len(self.clips)
                 end = self._centre(clip, clip.num_frames - 1) + cur.offset
                 cur.clip, cur.frame = nxt, 0
+                cur.plays += 1
                 clip = self.clips[nxt]
                 cur.offset = end - self._centre(clip, 0)
             for p, person in enumerate(scene.persons[: clip.num_persons]):
@@ -156,7 +164,7 @@ def _start_playback(svc: Any, pub: _Publisher, playback: Playback, rate_hz: floa
     def tick() -> None:
         now = time.time_ns()
         for scene, person, joints, valid in playback.step():
-            pub.publish(scene.id, person, joints, valid, now)
+            pub.publish(scene.id, person, joints, valid, now, source=f"{pub.source}#{playback.clip_tag(scene.id)}")
         svc.stats.count("ticks")
         if playback.finished:
             svc.log.info("source finished (loop: false)")

@@ -88,3 +88,22 @@ def test_evaluate_recording_without_forecasts_is_a_clear_error(tmp_path):
     path = write_recording(tmp_path / "noforecast.mcap", _dyad_items())
     with pytest.raises(RecordingError, match="no forecast stream"):
         evaluate_recording(path)
+
+
+def test_evaluate_recording_leaves_out_futures_that_cross_a_clip_switch(tmp_path):
+    """Looped playback tags frames '<spec>#<clip>': a future spanning two clips is not scored."""
+    items = _dyad_items()
+    switch = 60  # frames >= 60 come from the next clip
+    for _, msg, _ in items:
+        frame = (msg.capture_time_ns - T0) // DT_NS
+        msg.source = f"synthetic#{0 if frame < switch else 1}"
+    for i0 in range(10, FRAMES):
+        ks = np.arange(1, H + 1)
+        fut0 = np.stack([pose(0.01 * (i0 + k), 0.1) for k in ks])
+        fut1 = np.stack([pose(1.0, 0.1) for _ in ks])
+        items.append(forecast(NS, SCENE, ["p1", "p0"], np.stack([fut1, fut0]), T0 + i0 * DT_NS, i0))
+    items.sort(key=lambda it: it[2])
+    out = evaluate_recording(write_recording(tmp_path / "switch.mcap", items))
+    # Anchors 14..74 have history and a recorded future; those from 15 to 59 see frame 60 ahead.
+    assert out["recording"]["skipped"]["crosses_clip_switch"] == 45
+    assert out["windows"] == 61 - 45

@@ -198,3 +198,12 @@ def test_batch_window_gathers_a_tick_of_several_scenes():
     solo = Scheduler([Scene("s0", ["p0"])], observe_frames=1, batch_window_ms=5)
     solo.add("s0", "p0", np.zeros((22, 3), np.float32), 1, 0, now=0.0)
     assert len(solo.due(now=0.0)) == 1
+
+
+def test_playback_clip_tag_counts_every_switch():
+    pb = Playback([_clip("a", 0.0, frames=2), _clip("b", 1.0, frames=2)], [Scene("s0", ["p0", "p1"])])
+    tags = []
+    for _ in range(6):
+        pb.step()
+        tags.append(pb.clip_tag("s0"))
+    assert tags == [0, 0, 1, 1, 2, 2]  # a, a, b, b, a again (a new play, a new tag)

@@ -48,6 +48,9 @@ class SceneClip:
     present: np.ndarray  # (P, T) bool: a frame was recorded for this person here
     capture_ns: np.ndarray  # (P, T) int64, 0 where not present
     segment: int = 0
+    # (P, T) SkeletonFrame.source of every grid frame ("" where not present): ingest tags
+    # looped playback "<spec>#<clip index>", so futures that cross a clip switch can be told.
+    source: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -72,6 +75,7 @@ class _Track:
     cap: list[int] = field(default_factory=list)
     joints: list[np.ndarray] = field(default_factory=list)
     valid: list[np.ndarray] = field(default_factory=list)
+    source: list[str] = field(default_factory=list)
 
 
 def _kind(topic: str) -> tuple[str | None, Any]:
@@ -133,6 +137,7 @@ def read_recording(path: str | Path, max_gap_s: float = 1.0) -> RecordingData:
             t.cap.append(int(m.capture_time_ns))
             t.joints.append(np.asarray(joints, np.float32))
             t.valid.append(np.asarray(valid, bool))
+            t.source.append(m.source)
     if not report.complete:
         log.warning("%s", report.summary())
     clips = _build_clips(tracks, max_gap_s)
@@ -190,12 +195,14 @@ def _build_clips(tracks: dict[tuple[str, str], list[_Track]], max_gap_s: float) 
         valid = np.zeros((P, length, 22), bool)
         present = np.zeros((P, length), bool)
         capture = np.zeros((P, length), np.int64)
+        source = np.full((P, length), "", dtype=object)
         for i, p in enumerate(persons):
             t, ix = members[p], index[p]
             joints[i, ix] = np.stack(t.joints)
             valid[i, ix] = np.stack(t.valid)
             present[i, ix] = True
             capture[i, ix] = np.asarray(t.cap, np.int64)
+            source[i, ix] = t.source
             _fill_gaps(joints[i], present[i])
         # Split where no person was recorded for longer than max_gap_s.
         any_present = present.any(axis=0)
@@ -211,6 +218,7 @@ def _build_clips(tracks: dict[tuple[str, str], list[_Track]], max_gap_s: float) 
                 scene=scene, persons=[persons[i] for i in keep], fps=fps, t0_ns=int(round(t0 + a * dt)),
                 joints=joints[keep, sl].copy(), valid=valid[keep, sl].copy(), present=present[keep, sl].copy(),
                 capture_ns=capture[keep, sl].copy(), segment=segment * 1000 + part,
+                source=source[keep, sl].copy(),
             ))
     return clips
 
@@ -275,6 +283,17 @@ def _sample(clip: SceneClip, person_rows: list[int], frac_index: np.ndarray) -> 
     return pos, val
 
 
+def _crosses_source_switch(clip: SceneClip, person_rows: list[int], start: float, end: float) -> bool:
+    """True when the recorded frames from ``start`` to ``end`` come from more than one source
+    clip: a looped dataset jumps to a new pose there, which is no motion to forecast."""
+    if clip.source is None:
+        return False
+    a = max(0, int(np.floor(start + 1e-9)))
+    b = min(clip.num_frames - 1, int(np.ceil(end - 1e-9)))
+    tags = clip.source[person_rows, a:b + 1][clip.present[person_rows, a:b + 1]]
+    return len(set(tags.tolist())) > 1
+
+
 def _nan_to_none(values: np.ndarray) -> list[float | None]:
     return [None if not math.isfinite(float(x)) else round(float(x), 2) for x in values]
 
@@ -286,7 +305,8 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
     ``input_capture_time_ns`` (nearest within half a frame otherwise); the truth for future
     frame k is the scene at that time + k / forecast fps. Zero- and constant-velocity baselines
     see the ``observe_s`` seconds of recorded skeletons up to the anchor. Forecasts whose
-    horizon runs past the end of the recording (or whose history is shorter than observe_s) are
+    horizon runs past the end of the recording (or whose history is shorter than observe_s), or
+    whose future crosses a switch between source clips (``SkeletonFrame.source`` changes), are
     skipped: ``skipped`` counts them, ``recording.skipped`` says why. Errors are in mm, per
     ``echo_model.metrics``; the JSON is ``echo-hri eval``'s plus a ``recording`` section.
     """
@@ -334,6 +354,9 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
         fut = _sample(clip, rows, i0 + step * np.arange(1, horizon + 1))
         if fut is None:
             skipped["future_not_recorded"] += 1
+            continue
+        if _crosses_source_switch(clip, rows, i0, i0 + step * horizon):
+            skipped["crosses_clip_switch"] += 1
             continue
         past = _sample(clip, rows, i0 - step * np.arange(observe - 1, -1, -1))
         if past is None:
