@@ -60,15 +60,18 @@ def test_mcap_spec_errors_name_the_file(tmp_path):
         spec.load(f"mcap:{bogus}?max_gap_s=x")
 
 
-def test_evaluate_recording_hand_checkable_numbers(tmp_path):
-    items = _dyad_items()
-    # Forecasts anchored at frames 10..119: the true future shifted 0.1 m along y.
+def _with_offset_forecasts(items: list) -> list:
+    """Add forecasts anchored at frames 10..119: the true future shifted 0.1 m along y."""
     for i0 in range(10, FRAMES):
         ks = np.arange(1, H + 1)
         fut0 = np.stack([pose(0.01 * (i0 + k), 0.1) for k in ks])
         fut1 = np.stack([pose(1.0, 0.1) for _ in ks])
         items.append(forecast(NS, SCENE, ["p1", "p0"], np.stack([fut1, fut0]), T0 + i0 * DT_NS, i0))
-    items.sort(key=lambda it: it[2])
+    return sorted(items, key=lambda it: it[2])
+
+
+def test_evaluate_recording_hand_checkable_numbers(tmp_path):
+    items = _with_offset_forecasts(_dyad_items())
     path = write_recording(tmp_path / "eval.mcap", items)
     out = evaluate_recording(path)
     assert out["fps"] == 30 and out["observe_s"] == 0.5 and out["horizons_s"] == [0.2, 0.5, 1.0, 1.5]
@@ -97,13 +100,7 @@ def test_evaluate_recording_leaves_out_futures_that_cross_a_clip_switch(tmp_path
     for _, msg, _ in items:
         frame = (msg.capture_time_ns - T0) // DT_NS
         msg.source = f"synthetic#{0 if frame < switch else 1}"
-    for i0 in range(10, FRAMES):
-        ks = np.arange(1, H + 1)
-        fut0 = np.stack([pose(0.01 * (i0 + k), 0.1) for k in ks])
-        fut1 = np.stack([pose(1.0, 0.1) for _ in ks])
-        items.append(forecast(NS, SCENE, ["p1", "p0"], np.stack([fut1, fut0]), T0 + i0 * DT_NS, i0))
-    items.sort(key=lambda it: it[2])
-    out = evaluate_recording(write_recording(tmp_path / "switch.mcap", items))
+    out = evaluate_recording(write_recording(tmp_path / "switch.mcap", _with_offset_forecasts(items)))
     # Anchors 14..74 have history and a recorded future; those from 15 to 59 see frame 60 ahead.
     assert out["recording"]["skipped"]["crosses_clip_switch"] == 45
     assert out["windows"] == 61 - 45
