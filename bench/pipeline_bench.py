@@ -153,17 +153,13 @@ def write_profile(tmp: Path, ns: str, port: int, services: dict, scenes: Any) ->
 
 
 def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
-    import importlib.util
-
     from protocol import keys
     from protocol.codec import MESSAGE_FOR_KIND, decode
 
-    have_smooth = importlib.util.find_spec("services.smooth") is not None
     port, ns = free_port(), f"bench{uuid.uuid4().hex[:8]}"
     services = {"router": {}, "ingest": {"source": "synthetic?n=12&seed=5&duration=6", "rate_hz": 30},
-                "forecast": {"checkpoint": ckpt}, "retarget": {"checkpoint": rt_ckpt}}
-    if have_smooth:
-        services["smooth"] = {"rate_hz": 200, "stale_after_ms": 300}
+                "forecast": {"checkpoint": ckpt}, "retarget": {"checkpoint": rt_ckpt},
+                "smooth": {"rate_hz": 200, "stale_after_ms": 300}}
     profile = write_profile(tmp, ns, port, services, [{"id": "s0", "persons": ["p0", "p1"]}])
     procs = [spawn(["run", "router", "--profile", str(profile)], tmp / "router.log")]
     time.sleep(0.5)
@@ -202,7 +198,7 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         session.close()
         stop(procs[1:])
         stop(procs[:1])
-    res = {"smooth_installed": have_smooth, "seconds": args.seconds}
+    res = {"seconds": args.seconds}
     for kind in ("skeleton", "forecast", "target", "command"):
         res[f"capture_to_{kind}"] = summary([(t - c) / 1e6 for c, t in snap[kind].items()])
     res["inputs"] = len(snap["skeleton"])
@@ -309,8 +305,6 @@ def main() -> int:
         s = p1[k]
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
               f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
-    if not p1["smooth_installed"]:
-        print("(services.smooth not installed: no command stage)")
     p2: list[dict] = []
     if not args.skip_scale:
         print("\nPart 2 — N two-person scenes at 30 Hz into one forecast worker (batching)", flush=True)

@@ -103,12 +103,10 @@ def _pct(values: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
 
 
-def run_case(scenes: int, duration_s: float, workdir: Path, chunk_ms: float) -> dict[str, Any]:
+def _recorder_profile(workdir: Path, ns: str, listen: int, chunk_ms: float) -> Path:
+    """A recorder-only profile that connects to the bench's own session listening on ``listen``."""
     import yaml
-    import zenoh
 
-    ns = f"bench{uuid.uuid4().hex[:6]}"
-    listen = _free_port()
     profile = workdir / f"{ns}.yaml"
     profile.write_text(yaml.safe_dump({
         "namespace": ns,
@@ -117,6 +115,15 @@ def run_case(scenes: int, duration_s: float, workdir: Path, chunk_ms: float) -> 
         "scenes": [{"id": "s0", "persons": ["p0", "p1"]}],
         "services": {"recorder": {"chunk_ms": chunk_ms}},
     }))
+    return profile
+
+
+def run_case(scenes: int, duration_s: float, workdir: Path, chunk_ms: float) -> dict[str, Any]:
+    import zenoh
+
+    ns = f"bench{uuid.uuid4().hex[:6]}"
+    listen = _free_port()
+    profile = _recorder_profile(workdir, ns, listen, chunk_ms)
     out = workdir / f"{ns}.mcap"
     bare_out = workdir / f"{ns}.bare.json"
     session = _session(listen=listen)
@@ -211,7 +218,6 @@ def crash_trial(scenes: int, run_s: float, workdir: Path, chunk_ms: float, seed:
     ``oldest_lost_age_ms``: how long before the kill the oldest message missing from the
     recovered file was sent; the recorder's promise is that this stays under ``chunk_ms``.
     """
-    import yaml
     import zenoh
 
     from services.recover import recover
@@ -219,14 +225,7 @@ def crash_trial(scenes: int, run_s: float, workdir: Path, chunk_ms: float, seed:
     rng = np.random.default_rng(seed)
     ns = f"crash{uuid.uuid4().hex[:6]}"
     listen = _free_port()
-    profile = workdir / f"{ns}.yaml"
-    profile.write_text(yaml.safe_dump({
-        "namespace": ns,
-        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{_free_port()}"], "connect": [f"tcp/127.0.0.1:{listen}"],
-                  "multicast": False},
-        "scenes": [{"id": "s0", "persons": ["p0", "p1"]}],
-        "services": {"recorder": {"chunk_ms": chunk_ms}},
-    }))
+    profile = _recorder_profile(workdir, ns, listen, chunk_ms)
     out = workdir / f"{ns}.mcap"
     session = _session(listen=listen)
     rec = subprocess.Popen([sys.executable, "-m", "services.recorder", "--profile", str(profile), "--out", str(out)],

@@ -147,7 +147,6 @@ class AutoregressiveBaseline(nn.Module):
         c = self.config
         if obs.ndim != 5 or obs.shape[1:] != (c.persons, c.observe, c.num_joints, 3):
             raise ValueError(f"obs must be (B, {c.persons}, {c.observe}, {c.num_joints}, 3), got {tuple(obs.shape)}")
-        b = obs.shape[0]
         origin, rot = person_frame(obs)
         x = to_frame(obs, origin, rot).permute(0, 2, 1, 3, 4).flatten(2)  # (B, To, P*J*3)
         out, state = self.gru(x)

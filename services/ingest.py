@@ -205,18 +205,8 @@ def _start_external(svc: Any, pub: _Publisher, scenes: list[Scene]) -> None:
 
 
 def _camera_source(spec: str) -> Iterator[Any]:
-    """The perception engineer's source, if present (``services.camera_source`` overrides)."""
-    try:
-        from services.camera_source import open_source  # type: ignore[import-not-found]
+    from echo_model.perception.camera import CameraPoseSource  # imports without mediapipe
 
-        return open_source(spec)
-    except ModuleNotFoundError as exc:
-        if exc.name != "services.camera_source":
-            raise
-    try:
-        from echo_model.perception.camera import CameraPoseSource
-    except ModuleNotFoundError as exc:
-        raise RuntimeError(f"ingest source {spec!r}: no camera support installed ({exc})") from exc
     return iter(CameraPoseSource(spec))
 
 

@@ -351,10 +351,8 @@ def _accuracy(recording: Path | None) -> dict[str, Any] | str:
         return "no recorder in this profile: accuracy not measured"
     if not recording.is_file():
         return f"recording {recording} was not written: accuracy not measured"
-    try:
-        from echo_model.data.recording import evaluate_recording
-    except ImportError as exc:
-        return f"echo_model.data.recording.evaluate_recording unavailable ({exc}): accuracy not measured"
+    from echo_model.data.recording import evaluate_recording
+
     try:
         return evaluate_recording(recording)
     except Exception as exc:  # a short run may have no full horizon to score: say so

@@ -225,19 +225,12 @@ def run(profile: Any, duration_s: float | None = None, json_out: str | Path | No
     state = MonitorState(profile.namespace)
     svc = Service("monitor", profile)
     svc.start()
-    live_sub = None
     try:
         def on_sample(sample: Any) -> None:
             state.on_message(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
 
-        def on_token(sample: Any) -> None:
-            import zenoh
-
-            state.on_health(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
-
-        ns = profile.namespace
-        svc.subscribe_raw(keys.everything(ns), on_sample)  # every stream (intents, external too) + stats
-        live_sub = svc.session.liveliness().declare_subscriber(keys.all_health(ns), on_token, history=True)
+        svc.subscribe_raw(keys.everything(profile.namespace), on_sample)  # every stream (intents, external too) + stats
+        svc.watch_health(lambda key, alive: state.on_health(key.rsplit("/", 1)[-1], alive))
         if live:
             from rich.live import Live
 
@@ -247,11 +240,6 @@ def run(profile: Any, duration_s: float | None = None, json_out: str | Path | No
         else:
             svc.run(duration_s)
     finally:
-        if live_sub is not None:
-            try:
-                live_sub.undeclare()
-            except Exception:  # session may already be closed
-                pass
         svc.close()
     snap = state.snapshot()
     if json_out is not None:

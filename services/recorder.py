@@ -204,11 +204,6 @@ class Recorder:
         """zenoh subscriber callback: stamp, copy bytes, enqueue."""
         self.offer(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
 
-    def on_liveliness(self, sample: Any) -> None:
-        import zenoh
-
-        self.offer_health(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time_ns())
-
     # -- writer thread -----------------------------------------------------------------------
 
     def start(self) -> "Recorder":
@@ -333,23 +328,16 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
     svc = Service(name, profile)
     svc.start()
     recorder: Recorder | None = None
-    live_sub = None
     try:
         recorder = Recorder(path, profile.namespace, chunk_ms, compression, queue_size, stats=svc.stats,
                             info={"profile": str(profile.path), "service": name})
         recorder.start()
         svc.subscribe_raw(keys.everything(profile.namespace), recorder.on_sample)
-        live_sub = svc.session.liveliness().declare_subscriber(keys.all_health(profile.namespace),
-                                                               recorder.on_liveliness, history=True)
+        svc.watch_health(lambda key, alive: recorder.offer_health(key, alive, time.time_ns()))
         log.info("recording echo/%s/** to %s (chunk %.0f ms, %s)", profile.namespace, path, chunk_ms,
                  recorder.compression)
         svc.run(duration_s)
     finally:
-        if live_sub is not None:
-            try:
-                live_sub.undeclare()
-            except Exception:  # session may be gone already
-                pass
         svc.close()
         if recorder is not None:
             recorder.close()

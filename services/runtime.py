@@ -361,6 +361,17 @@ class Service:
         """Samples without decoding (recorder); handler runs on zenoh's thread."""
         self._subs.append(self.session.declare_subscriber(key, handler))
 
+    def watch_health(self, handler: Callable[[str, bool], None]) -> None:
+        """``handler(health_key, alive)`` for every liveliness token of the namespace, the ones
+        alive now first (history); runs on zenoh's thread. Undeclared by ``close``."""
+        import zenoh
+
+        def on_token(sample: Any) -> None:
+            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(self.session.liveliness().declare_subscriber(keys.all_health(self.ns), on_token,
+                                                                      history=True))
+
     def _reject(self, key: str, exc: ProtocolError) -> None:
         try:
             kind = keys.parse(key).kind

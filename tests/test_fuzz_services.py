@@ -18,7 +18,6 @@ and robot targets kept being published during the flood.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import re
 import struct
 import time
@@ -34,7 +33,6 @@ from helpers import Probe, spawn_service, wait_until
 
 N_PER_KEY = 10_000
 ROBOT = "tiago_dual"
-HAS_SMOOTH = importlib.util.find_spec("services.smooth") is not None
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -58,16 +56,15 @@ def valid_messages(ns: str, t_ns: int) -> dict[str, tuple[str, Any]]:
                   model_id="fuzz", input_capture_time_ns=t_ns, seq=1, intent="", timings_ms={"inference": 1.0},
                   published_time_ns=t_ns)
     intent = Intent(scene="s0", text="shake hands", issued_time_ns=t_ns, source="fuzz")
+    tgt = JointTarget(robot=ROBOT, scene="s0", person="p1", joint_names=["j0", "j1"], fps=30.0,
+                      positions=np.zeros((45, 2), np.float32), start_time_ns=t_ns, input_capture_time_ns=t_ns)
     out = {
         "ingest.external": (keys.external_skeleton(ns, "s1", "p0"), ext),
         "forecast.skeleton": (keys.skeleton(ns, "s1", "p0"), dataclasses.replace(skel, scene="s1")),
         "forecast.intent": (keys.intent(ns, "s0"), intent),
         "retarget.forecast": (keys.forecast(ns, "s0"), fc),
+        "smooth.target": (keys.robot_target(ns, ROBOT), tgt),
     }
-    if HAS_SMOOTH:
-        tgt = JointTarget(robot=ROBOT, scene="s0", person="p1", joint_names=["j0", "j1"], fps=30.0,
-                          positions=np.zeros((45, 2), np.float32), start_time_ns=t_ns, input_capture_time_ns=t_ns)
-        out["smooth.target"] = (keys.robot_target(ns, ROBOT), tgt)
     return out
 
 
@@ -209,9 +206,8 @@ def _profile_services(tmp_path: Path, checkpoints: tuple[Path, Path]) -> dict[st
         "forecast": {"checkpoint": str(echo_ckpt), "device": "cpu"},
         "retarget": {"checkpoint": str(retarget_ckpt)},
         "recorder": {"out": str(tmp_path / "fuzz.mcap"), "chunk_ms": 100, "queue_size": 400_000},
+        "smooth": {"rate_hz": 100, "stale_after_ms": 300},
     }
-    if HAS_SMOOTH:
-        services["smooth"] = {"rate_hz": 100, "stale_after_ms": 300}
     return services
 
 
@@ -314,9 +310,8 @@ def test_every_subscriber_survives_10k_hostile_payloads(tmp_path: Path, namespac
             "ingest_ext": ("external", sent["ingest.external"]),
             "forecast": ("skeleton", sent["forecast.skeleton"]),
             "retarget": ("forecast", sent["retarget.forecast"]),
+            "smooth": ("target", sent["smooth.target"]),
         }
-        if HAS_SMOOTH:
-            expect["smooth"] = ("target", sent["smooth.target"])
         wait_until(lambda: all((_last_stats(stats, svc) or {}).get(f"rejected.{k}", 0) >= s.invalid
                                for svc, (k, s) in expect.items()), 60, interval=0.2, what="rejection counters")
         time.sleep(2.5)  # one more stats period: counts must not keep growing past the expectation

@@ -4,7 +4,6 @@ smoother is installed); intents change the forecast."""
 
 from __future__ import annotations
 
-import importlib.util
 import signal
 import subprocess
 import time
@@ -18,23 +17,18 @@ from protocol.messages import SkeletonFrame
 
 pytestmark = pytest.mark.timeout(120)
 
-HAVE_SMOOTH = importlib.util.find_spec("services.smooth") is not None
-
-
-def _services(ckpts, smooth: bool) -> dict:
+def _services(ckpts) -> dict:
     echo, rt = ckpts
-    s = {"router": {}, "ingest": {"source": "synthetic?n=3&seed=1&duration=3"},
-         "forecast": {"checkpoint": str(echo)}, "retarget": {"checkpoint": str(rt)}}
-    if smooth:
-        s["smooth"] = {"rate_hz": 100, "stale_after_ms": 300}
-    return s
+    return {"router": {}, "ingest": {"source": "synthetic?n=3&seed=1&duration=3"},
+            "forecast": {"checkpoint": str(echo)}, "retarget": {"checkpoint": str(rt)},
+            "smooth": {"rate_hz": 100, "stale_after_ms": 300}}
 
 
 def test_launched_pipeline_produces_forecasts_targets_and_commands(tmp_path, namespace, zenoh_port, tiny_checkpoints):
     profile = tmp_path / "p.yaml"
     from helpers import write_profile
 
-    write_profile(tmp_path, namespace, zenoh_port, _services(tiny_checkpoints, HAVE_SMOOTH), name="p.yaml")
+    write_profile(tmp_path, namespace, zenoh_port, _services(tiny_checkpoints), name="p.yaml")
     launcher = ServiceProcess(["launch", str(profile), "--duration", "60"], tmp_path / "launch.log")
     probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
     try:
@@ -42,7 +36,7 @@ def test_launched_pipeline_produces_forecasts_targets_and_commands(tmp_path, nam
         fc = probe.collect(keys.all_forecasts(namespace))
         tg = probe.collect(keys.robot_target(namespace, "tiago_dual"))
         cmd = probe.collect(keys.robot_command(namespace, "tiago_dual"))
-        wait_until(lambda: len(tg) >= 10 and (not HAVE_SMOOTH or len(cmd) >= 50) or not launcher.alive(), 90,
+        wait_until(lambda: len(tg) >= 10 and len(cmd) >= 50 or not launcher.alive(), 90,
                    what="targets and commands")
         assert launcher.alive(), launcher.log()
         _, f, f_recv = fc[-1]
@@ -61,12 +55,11 @@ def test_launched_pipeline_produces_forecasts_targets_and_commands(tmp_path, nam
         assert t.start_time_ns == t.input_capture_time_ns + 33_333_333
         assert t.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in fc}
         assert "retarget" in t.timings_ms and "inference" in t.timings_ms
-        if HAVE_SMOOTH:
-            _, c, _ = cmd[-1]
-            assert c.joint_names == t.joint_names and np.isfinite(c.positions).all()
-            assert c.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in tg}
+        _, c, _ = cmd[-1]
+        assert c.joint_names == t.joint_names and np.isfinite(c.positions).all()
+        assert c.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in tg}
         alive = probe.alive_tokens(keys.all_health(namespace))
-        expected = {"router", "ingest", "forecast", "retarget"} | ({"smooth"} if HAVE_SMOOTH else set())
+        expected = {"router", "ingest", "forecast", "retarget", "smooth"}
         assert {k.rsplit("/", 1)[-1] for k in alive} >= expected
         launcher.signal(signal.SIGTERM)
         assert launcher.proc.wait(30) == 0, launcher.log()
@@ -76,8 +69,6 @@ def test_launched_pipeline_produces_forecasts_targets_and_commands(tmp_path, nam
     finally:
         probe.close()
         launcher.stop()
-    if not HAVE_SMOOTH:
-        pytest.skip("services.smooth is not installed: forecasts and targets checked, commands not")
 
 
 def _frames(rng_seed: int, n: int) -> np.ndarray:

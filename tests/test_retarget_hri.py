@@ -21,11 +21,9 @@ needs_jvrc = pytest.mark.skipif(not (shared_robots_dir() / "jvrc1/jvrc1.urdf").i
 
 
 def _small_forecaster():
-    try:
-        from echo_model.checkpoint import Checkpoint, build_model, make_config
-        from echo_model.forecaster import Forecaster
-    except ImportError as exc:  # the forecaster area may not have landed in this checkout
-        pytest.skip(f"echo_model.forecaster not available: {exc}")
+    from echo_model.checkpoint import Checkpoint, build_model, make_config
+    from echo_model.forecaster import Forecaster
+
     torch.manual_seed(0)
     cfg = make_config("echo", {"d_model": 32, "n_heads": 2, "use_text": False, "n_self_layers": 1, "n_refine": 1})
     return Forecaster(Checkpoint("echo", cfg, build_model("echo", cfg).state_dict()))

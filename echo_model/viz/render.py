@@ -16,7 +16,7 @@ import numpy as np
 
 from echo_model.viz import draw
 from echo_model.viz.camera import Camera
-from echo_model.viz.timeline import RobotTimeline, SceneTimeline, Timeline, TimelineError, load_timeline
+from echo_model.viz.timeline import SceneTimeline, Timeline, TimelineError, load_timeline
 from echo_model.viz.video import VideoWriter
 from protocol.layouts import J
 

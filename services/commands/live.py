@@ -58,15 +58,9 @@ def run_service(service: str, profile_path: Path, overrides: list[str], duration
         monitor.run(profile, duration_s=duration, live=False)
         return
     module_name = SERVICE_MODULES.get(kind)
-    try:
-        module = importlib.import_module(module_name) if module_name else None
-    except ModuleNotFoundError as exc:
-        if exc.name != module_name:
-            raise
-        module = None
-    if module is None:
-        _fail(f"service kind {kind!r} is not available in this installation ({module_name} missing)")
-    module.run(profile, service, duration)
+    if module_name is None:
+        _fail(f"{profile_path}: services.{service}: unknown service kind {kind!r} (known: {sorted(SERVICE_MODULES)})")
+    importlib.import_module(module_name).run(profile, service, duration)
 
 
 def _free_port() -> int:
