@@ -33,6 +33,7 @@ from protocol.messages import (
     Forecast,
     Intent,
     JointCommand,
+    JointState,
     JointTarget,
     LatencySummary,
     Message,
@@ -59,6 +60,7 @@ MESSAGE_FOR_KIND: dict[str, type[Message]] = {
     "intent": Intent,
     "target": JointTarget,
     "command": JointCommand,
+    "state": JointState,
     "stats": ServiceStats,
 }
 
@@ -114,6 +116,7 @@ def _enc_skeleton(m: SkeletonFrame) -> pb.SkeletonFrame:
         num_joints=m.joints.shape[0], joints=_f32_bytes(m.joints), capture_time_ns=m.capture_time_ns,
         seq=m.seq, valid=b"" if m.valid is None else np.ascontiguousarray(m.valid, dtype=_U8).tobytes(),
         confidence=b"" if m.confidence is None else _f32_bytes(m.confidence), source=m.source,
+        source_id=m.source_id,
     )
 
 
@@ -126,7 +129,7 @@ def _dec_skeleton(p: pb.SkeletonFrame) -> SkeletonFrame:
         capture_time_ns=p.capture_time_ns, seq=p.seq,
         valid=_bool_array("valid", p.valid, n) if p.valid else None,
         confidence=_f32_array("confidence", p.confidence, (n,)) if p.confidence else None,
-        source=p.source,
+        source=p.source, source_id=p.source_id,
     )
 
 
@@ -197,6 +200,25 @@ def _dec_command(p: pb.JointCommand) -> JointCommand:
     )
 
 
+def _enc_state(m: JointState) -> pb.JointState:
+    return pb.JointState(
+        version=WIRE_VERSION, robot=m.robot, joint_names=m.joint_names, positions=_f32_bytes(m.positions),
+        velocities=b"" if m.velocities is None else _f32_bytes(m.velocities),
+        efforts=b"" if m.efforts is None else _f32_bytes(m.efforts), stamp_ns=m.stamp_ns, seq=m.seq,
+        source=m.source, command_seq=m.command_seq, input_capture_time_ns=m.input_capture_time_ns,
+    )
+
+
+def _dec_state(p: pb.JointState) -> JointState:
+    j = _count("joint_names", len(p.joint_names), 1, MAX_ROBOT_JOINTS, "number of joints J")
+    return JointState(
+        robot=p.robot, joint_names=list(p.joint_names), positions=_f32_array("positions", p.positions, (j,)),
+        velocities=_f32_array("velocities", p.velocities, (j,)) if p.velocities else None,
+        efforts=_f32_array("efforts", p.efforts, (j,)) if p.efforts else None, stamp_ns=p.stamp_ns, seq=p.seq,
+        source=p.source, command_seq=p.command_seq, input_capture_time_ns=p.input_capture_time_ns,
+    )
+
+
 def _enc_stats(m: ServiceStats) -> pb.ServiceStats:
     out = pb.ServiceStats(
         version=WIRE_VERSION, service=m.service, stamp_ns=m.stamp_ns, uptime_s=m.uptime_s,
@@ -227,6 +249,7 @@ _CODECS: dict[type[Message], _Codec] = {
     Intent: (pb.Intent, _enc_intent, _dec_intent),
     JointTarget: (pb.JointTarget, _enc_target, _dec_target),
     JointCommand: (pb.JointCommand, _enc_command, _dec_command),
+    JointState: (pb.JointState, _enc_state, _dec_state),
     ServiceStats: (pb.ServiceStats, _enc_stats, _dec_stats),
 }
 

@@ -218,6 +218,7 @@ class SkeletonFrame(Message):
     valid: np.ndarray | None = None
     confidence: np.ndarray | None = None
     source: str = ""
+    source_id: str = ""  # who publishes this person's frames; the forecaster keeps one per person
 
     def validate(self) -> None:
         self.scene = _name("scene", self.scene)
@@ -238,6 +239,7 @@ class SkeletonFrame(Message):
             if self.confidence.size and (self.confidence.min() < 0.0 or self.confidence.max() > 1.0):
                 raise ProtocolError("confidence", "values must lie in [0, 1]")
         self.source = _text("source", self.source)
+        self.source_id = _text("source_id", self.source_id)
 
 
 @dataclass(eq=False)
@@ -370,6 +372,47 @@ class JointCommand(Message):
 
 
 @dataclass(eq=False)
+class JointState(Message):
+    """A robot's measured joint state: positions (J,) float32; velocities/efforts (J,) float32
+    or None where the source does not measure them.
+
+    command_seq: ``JointCommand.seq`` in effect when the state was measured (0 = none yet), so a
+    reader pairs measured with commanded positions (tracking error); input_capture_time_ns is
+    that command's capture time (capture -> joint state latency).
+    """
+
+    SCHEMA: ClassVar[str] = "echo_hri.v1.JointState"
+
+    robot: str
+    joint_names: list[str]
+    positions: np.ndarray
+    stamp_ns: int
+    seq: int
+    velocities: np.ndarray | None = None
+    efforts: np.ndarray | None = None
+    source: str = ""
+    command_seq: int = 0
+    input_capture_time_ns: int = 0
+
+    def validate(self) -> None:
+        self.robot = _name("robot", self.robot)
+        self.joint_names = _names("joint_names", self.joint_names, _label, MAX_ROBOT_JOINTS)
+        j = len(self.joint_names)
+        self.positions = _array("positions", self.positions)
+        _shape("positions", self.positions, (j,), f"(J={j},)")
+        for name in ("velocities", "efforts"):
+            if getattr(self, name) is not None:
+                arr = _array(name, getattr(self, name))
+                _shape(name, arr, (j,), f"(J={j},)")
+                setattr(self, name, arr)
+        self.stamp_ns = _time_ns("stamp_ns", self.stamp_ns)
+        self.seq = _uint("seq", self.seq, _UINT64_MAX)
+        self.source = _text("source", self.source)
+        self.command_seq = _uint("command_seq", self.command_seq, _UINT64_MAX)
+        self.input_capture_time_ns = _time_ns("input_capture_time_ns", self.input_capture_time_ns)
+
+
+@dataclass(eq=False)
 class LatencySummary(Message):
     """Latency percentiles (ms) over the last reporting window; all zero when count = 0."""
 
@@ -424,4 +467,5 @@ class ServiceStats(Message):
 
 
 #: Every top-level message (what travels on a key), in key-table order.
-MESSAGES: tuple[type[Message], ...] = (SkeletonFrame, Forecast, Intent, JointTarget, JointCommand, ServiceStats)
+MESSAGES: tuple[type[Message], ...] = (SkeletonFrame, Forecast, Intent, JointTarget, JointCommand, JointState,
+                                       ServiceStats)

@@ -7,7 +7,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class SkeletonFrame(_message.Message):
-    __slots__ = ("version", "scene", "person", "layout", "num_joints", "joints", "capture_time_ns", "seq", "valid", "confidence", "source")
+    __slots__ = ("version", "scene", "person", "layout", "num_joints", "joints", "capture_time_ns", "seq", "valid", "confidence", "source", "source_id")
     VERSION_FIELD_NUMBER: _ClassVar[int]
     SCENE_FIELD_NUMBER: _ClassVar[int]
     PERSON_FIELD_NUMBER: _ClassVar[int]
@@ -19,6 +19,7 @@ class SkeletonFrame(_message.Message):
     VALID_FIELD_NUMBER: _ClassVar[int]
     CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_ID_FIELD_NUMBER: _ClassVar[int]
     version: int
     scene: str
     person: str
@@ -30,7 +31,8 @@ class SkeletonFrame(_message.Message):
     valid: bytes
     confidence: bytes
     source: str
-    def __init__(self, version: _Optional[int] = ..., scene: _Optional[str] = ..., person: _Optional[str] = ..., layout: _Optional[str] = ..., num_joints: _Optional[int] = ..., joints: _Optional[bytes] = ..., capture_time_ns: _Optional[int] = ..., seq: _Optional[int] = ..., valid: _Optional[bytes] = ..., confidence: _Optional[bytes] = ..., source: _Optional[str] = ...) -> None: ...
+    source_id: str
+    def __init__(self, version: _Optional[int] = ..., scene: _Optional[str] = ..., person: _Optional[str] = ..., layout: _Optional[str] = ..., num_joints: _Optional[int] = ..., joints: _Optional[bytes] = ..., capture_time_ns: _Optional[int] = ..., seq: _Optional[int] = ..., valid: _Optional[bytes] = ..., confidence: _Optional[bytes] = ..., source: _Optional[str] = ..., source_id: _Optional[str] = ...) -> None: ...
 
 class Forecast(_message.Message):
     __slots__ = ("version", "scene", "persons", "fps", "horizon", "num_joints", "joints", "model_id", "input_capture_time_ns", "seq", "intent", "timings_ms", "published_time_ns")
@@ -141,6 +143,32 @@ class JointCommand(_message.Message):
     seq: int
     stopping: bool
     def __init__(self, version: _Optional[int] = ..., robot: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., positions: _Optional[bytes] = ..., velocities: _Optional[bytes] = ..., accelerations: _Optional[bytes] = ..., stamp_ns: _Optional[int] = ..., input_capture_time_ns: _Optional[int] = ..., seq: _Optional[int] = ..., stopping: _Optional[bool] = ...) -> None: ...
+
+class JointState(_message.Message):
+    __slots__ = ("version", "robot", "joint_names", "positions", "velocities", "efforts", "stamp_ns", "seq", "source", "command_seq", "input_capture_time_ns")
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_FIELD_NUMBER: _ClassVar[int]
+    JOINT_NAMES_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_FIELD_NUMBER: _ClassVar[int]
+    VELOCITIES_FIELD_NUMBER: _ClassVar[int]
+    EFFORTS_FIELD_NUMBER: _ClassVar[int]
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_SEQ_FIELD_NUMBER: _ClassVar[int]
+    INPUT_CAPTURE_TIME_NS_FIELD_NUMBER: _ClassVar[int]
+    version: int
+    robot: str
+    joint_names: _containers.RepeatedScalarFieldContainer[str]
+    positions: bytes
+    velocities: bytes
+    efforts: bytes
+    stamp_ns: int
+    seq: int
+    source: str
+    command_seq: int
+    input_capture_time_ns: int
+    def __init__(self, version: _Optional[int] = ..., robot: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., positions: _Optional[bytes] = ..., velocities: _Optional[bytes] = ..., efforts: _Optional[bytes] = ..., stamp_ns: _Optional[int] = ..., seq: _Optional[int] = ..., source: _Optional[str] = ..., command_seq: _Optional[int] = ..., input_capture_time_ns: _Optional[int] = ...) -> None: ...
 
 class LatencySummary(_message.Message):
     __slots__ = ("p50", "p99", "max", "count")
