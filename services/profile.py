@@ -1,9 +1,10 @@
 """Deploy profiles: one YAML file says what runs, where, and how the processes meet on zenoh.
 
-A profile is loaded once per process (``load_profile``), validated into dataclasses, and every
-problem is reported as a ``ProfileError`` naming the file, the dotted key and what was expected,
-so a typo in ``deploy/*.yaml`` fails at start-up with a line a human can act on instead of deep
-inside a service.
+The schema is declarative: every section is a pydantic dataclass below, so the dataclass *is* the
+documentation of what a key accepts. ``load_profile`` validates a whole file and reports **every**
+problem at once as one ``ProfileError`` whose lines read ``file: key: expected``, so a typo in
+``deploy/*.yaml`` fails at start-up with lines a human can act on instead of deep inside a service.
+Duplicate keys in the YAML are an error (PyYAML would silently keep the last one).
 
 Shape (see deploy/demo.yaml)::
 
@@ -22,39 +23,105 @@ Shape (see deploy/demo.yaml)::
 
 A service entry's name is also its kind, unless it sets ``kind`` (``forecast_b: {kind: forecast,
 scenes: "shard 1/2"}``): that is how several forecast workers split the scenes.
+
+**Adding a service kind** (or an option): write a ``@service_kind("name")`` dataclass deriving
+from ``ServiceConfig`` with typed, defaulted fields (use ``Num``/``Positive``/``Int``/``Str``/
+``Bool`` below for strict YAML typing); the loader, ``--set`` overrides, unknown-key and type
+errors follow from the declaration. Checks across sections go in ``_cross_checks``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass as plain_dataclass
+from dataclasses import field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Annotated, Any, Callable, Iterable
 
 import yaml
+from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError
+from pydantic.dataclasses import dataclass
 
 from protocol.errors import ProtocolError
 from protocol.keys import _chunk as _key_chunk
 
-SERVICE_KINDS = ("router", "ingest", "forecast", "retarget", "smooth", "recorder", "monitor")
 ZENOH_MODES = ("peer", "client", "router")
 
 
 class ProfileError(ValueError):
-    """A profile is not what the services need; names file, key and expectation."""
+    """A profile is not what the services need; one ``file: key: expected`` line per problem.
 
-    def __init__(self, file: str | Path, key: str, expected: str) -> None:
-        super().__init__(f"{file}: {key}: {expected}")
+    ``key``/``expected`` are the first problem's; ``problems`` holds all ``(key, expected)``.
+    """
+
+    def __init__(self, file: str | Path, key: str, expected: str,
+                 more: Iterable[tuple[str, str]] = ()) -> None:
         self.file = str(file)
         self.key = key
         self.expected = expected
+        self.problems = [(key, expected), *more]
+        super().__init__("\n".join(f"{self.file}: {k}: {e}" for k, e in self.problems))
 
 
-# ----------------------------------------------------------------------------- dataclasses
+# ----------------------------------------------------------------------------- field types
 
 
-@dataclass
+def _name_check(value: str) -> str:
+    try:
+        return _key_chunk("name", value)
+    except ProtocolError as exc:
+        raise ValueError(exc.reason) from None
+
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+$")
+
+
+def _endpoint_check(value: str) -> str:
+    if not _ENDPOINT.match(value):
+        raise ValueError(f"a zenoh endpoint like tcp/127.0.0.1:7447, got {value!r}")
+    return value
+
+
+def _one_of(options: Iterable[str]) -> Callable[[str], str]:
+    options = list(options)
+
+    def check(value: str) -> str:
+        if value not in options:
+            raise ValueError(f"one of {options}, got {value!r}")
+        return value
+    return check
+
+
+def _one_or_two(persons: list[str]) -> list[str]:
+    if not 1 <= len(persons) <= 2:
+        raise ValueError(f"1 or 2 persons, got {len(persons)}")
+    if len(set(persons)) != len(persons):
+        raise ValueError("distinct person ids")
+    return persons
+
+
+def _as_list(value: Any) -> Any:
+    """A lone string where a list is expected means a list of one."""
+    return [value] if isinstance(value, str) else ([] if value is None else value)
+
+
+Str = Annotated[str, Strict()]
+Bool = Annotated[bool, Strict()]
+Int = Annotated[int, Strict()]
+Num = Annotated[float, Strict()]  # accepts YAML ints, stores a float
+Positive = Annotated[float, Strict(), Field(gt=0)]
+NonNegative = Annotated[float, Strict(), Field(ge=0)]
+Name = Annotated[str, Strict(), AfterValidator(_name_check)]  # usable as a key chunk
+Endpoint = Annotated[str, Strict(), AfterValidator(_endpoint_check)]
+StrList = Annotated[list[Str], BeforeValidator(_as_list)]
+Mapping = Annotated[dict[Str, Any], BeforeValidator(lambda v: {} if v is None else v)]
+SECTION = ConfigDict(extra="forbid")
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+@dataclass(config=SECTION)
 class ZenohSection:
     """How this deployment's processes find each other.
 
@@ -64,105 +131,131 @@ class ZenohSection:
     (port 0 = any free port).
     """
 
-    mode: str = "peer"
-    router: str | None = None
-    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    connect: list[str] = field(default_factory=list)
-    multicast: bool = False
-    timestamping: bool = True
+    mode: Annotated[Str, AfterValidator(_one_of(ZENOH_MODES))] = "peer"
+    router: Endpoint | None = None
+    listen: Annotated[list[Endpoint], BeforeValidator(_as_list)] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    connect: Annotated[list[Endpoint], BeforeValidator(_as_list)] = field(default_factory=list)
+    multicast: Bool = False
+    timestamping: Bool = True
     # Security (docs/security.md): raw zenoh JSON5 settings {"transport/link/tls/...": value}
     # applied after the above; string values expand ${ENV} and {service}. ``router_config`` is
     # for the router process only (ACL, credentials dictionary, listen certificate).
-    config: dict[str, Any] = field(default_factory=dict)
-    router_config: dict[str, Any] = field(default_factory=dict)
-    auth: dict[str, str] = field(default_factory=dict)  # usrpwd {user, password_file}
+    config: Mapping = field(default_factory=dict)
+    router_config: Mapping = field(default_factory=dict)
+    auth: Mapping = field(default_factory=dict)  # usrpwd {user, password_file}
 
 
-@dataclass
+@dataclass(config=SECTION)
 class Scene:
-    id: str
-    persons: list[str]
+    id: Name
+    persons: Annotated[list[Name], BeforeValidator(_as_list), AfterValidator(_one_or_two)] = \
+        field(default_factory=lambda: ["p0", "p1"])
 
 
-@dataclass
+@dataclass(config=SECTION)
+class SceneCount:
+    """``scenes: {count: 32, persons: [a, b], prefix: s}``: N scenes s0..s31 of the same persons."""
+
+    count: Annotated[int, Strict(), Field(ge=1)]
+    persons: Annotated[list[Name], BeforeValidator(_as_list)] = field(default_factory=lambda: ["p0", "p1"])
+    prefix: Str = "s"
+
+
+@dataclass(config=SECTION)
 class RobotSection:
-    name: str
-    stands_in_for: str
-    urdf: str | None = None
-    scene: str = ""  # the scene the robot is in; default: the first scene that has the person
+    name: Name
+    stands_in_for: Name
+    urdf: Str | None = None
+    scene: Name | None = None  # the scene the robot is in; default: the first scene that has the person
 
 
-@dataclass
+# ----------------------------------------------------------------------------- services
+
+CONFIG_FOR_KIND: dict[str, type["ServiceConfig"]] = {}
+
+
+def service_kind(kind: str) -> Callable[[type], type]:
+    """Register a service config class under its kind (the name a profile entry uses)."""
+    def register(cls: type) -> type:
+        CONFIG_FOR_KIND[kind] = cls
+        cls.KIND = kind
+        return cls
+    return register
+
+
+@dataclass(config=SECTION)
 class ServiceConfig:
     """Options common to every service entry; kind-specific subclasses add theirs."""
 
-    kind: str = ""
-    host: str | None = None
+    kind: Str = ""
+    host: Str | None = None
 
 
-@dataclass
+@service_kind("router")
+@dataclass(config=SECTION)
 class RouterConfig(ServiceConfig):
     pass
 
 
-@dataclass
+@service_kind("ingest")
+@dataclass(config=SECTION)
 class IngestConfig(ServiceConfig):
-    source: str = "synthetic?seed=0"
-    rate_hz: float = 30.0
-    loop: bool = True
+    source: Str = "synthetic?seed=0"
+    rate_hz: Positive = 30.0
+    loop: Bool = True
     scenes: Any = "all"
 
 
-@dataclass
+@service_kind("forecast")
+@dataclass(config=SECTION)
 class ForecastConfig(ServiceConfig):
-    checkpoint: str = "default"
-    device: str = "cpu"
+    checkpoint: Str = "default"
+    device: Str = "cpu"
     scenes: Any = "all"  # "all" | [ids] | "shard k/n"
-    max_batch: int = 256
-    threads: int = 1  # torch threads: every stage shares the host's cores
-    stale_after_ms: float = 1000.0  # a person without frames this long is out of the scene
-    grace_ms: float = 50.0  # how long a due scene waits for the other person's frame
-    batch_window_ms: float = 3.0  # how long due scenes wait for the rest of a tick (one batch)
+    max_batch: Annotated[int, Strict(), Field(ge=1)] = 256
+    threads: Annotated[int, Strict(), Field(ge=1)] = 1  # torch threads: every stage shares the host's cores
+    stale_after_ms: Positive = 1000.0  # a person without frames this long is out of the scene
+    grace_ms: NonNegative = 50.0  # how long a due scene waits for the other person's frame
+    batch_window_ms: NonNegative = 3.0  # how long due scenes wait for the rest of a tick (one batch)
 
 
-@dataclass
+@service_kind("retarget")
+@dataclass(config=SECTION)
 class RetargetConfig(ServiceConfig):
-    checkpoint: str = "default"
+    checkpoint: Str = "default"
 
 
-@dataclass
+@service_kind("smooth")
+@dataclass(config=SECTION)
 class SmoothConfig(ServiceConfig):
-    rate_hz: float = 200.0
-    stale_after_ms: float = 300.0
-    latency_ms: float = 0.0
-    limits: dict[str, Any] = field(default_factory=dict)
+    rate_hz: Positive = 200.0
+    stale_after_ms: Positive = 300.0
+    latency_ms: Num = 0.0
+    limits: Mapping = field(default_factory=dict)
 
 
-@dataclass
+@service_kind("recorder")
+@dataclass(config=SECTION)
 class RecorderConfig(ServiceConfig):
-    out: str = "recordings/{namespace}-{time}.mcap"
-    chunk_ms: float = 100.0
-    compression: str = "lz4"
-    queue_size: int = 20_000
+    out: Str = "recordings/{namespace}-{time}.mcap"
+    chunk_ms: Positive = 100.0
+    compression: Str = "lz4"
+    queue_size: Int = 20_000
 
 
-@dataclass
+@service_kind("monitor")
+@dataclass(config=SECTION)
 class MonitorConfig(ServiceConfig):
-    interval_s: float = 1.0
+    interval_s: Positive = 1.0
 
 
-CONFIG_FOR_KIND: dict[str, type[ServiceConfig]] = {
-    "router": RouterConfig,
-    "ingest": IngestConfig,
-    "forecast": ForecastConfig,
-    "retarget": RetargetConfig,
-    "smooth": SmoothConfig,
-    "recorder": RecorderConfig,
-    "monitor": MonitorConfig,
-}
+SERVICE_KINDS = tuple(CONFIG_FOR_KIND)
 
 
-@dataclass
+# ----------------------------------------------------------------------------- the profile
+
+
+@plain_dataclass
 class Profile:
     path: Path
     namespace: str
@@ -189,7 +282,10 @@ class Profile:
 
     def select_scenes(self, selector: Any, key: str = "scenes") -> list[Scene]:
         """Scenes a worker owns: ``all``, a list of ids, or ``shard k/n`` (round-robin by order)."""
-        return _select(self.path, key, selector, self.scenes)
+        scenes, problem = _select(key, selector, self.scenes)
+        if problem:
+            raise ProfileError(self.path, *problem)
+        return scenes
 
     def services_for_host(self, host: str | None) -> list[str]:
         """Service names to start on ``host``; with no ``hosts`` section, all of them."""
@@ -210,13 +306,29 @@ class Profile:
 # ----------------------------------------------------------------------------- loading
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a mapping with the same key twice."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _UniqueKeyLoader.construct_mapping)
+
+
 def load_profile(path: str | Path, overrides: Iterable[str] | dict[str, Any] | None = None) -> Profile:
     """Read, override (``a.b=c``, value parsed as YAML) and validate a profile file."""
     path = Path(path)
     if not path.is_file():
         raise ProfileError(path, "<file>", "an existing YAML profile file")
     try:
-        raw = yaml.safe_load(path.read_text()) or {}
+        raw = yaml.load(path.read_text(), Loader=_UniqueKeyLoader) or {}
     except yaml.YAMLError as exc:
         raise ProfileError(path, "<yaml>", f"valid YAML ({_yaml_reason(exc)})") from exc
     return profile_from_dict(raw, path, overrides)
@@ -230,7 +342,6 @@ def _yaml_reason(exc: yaml.YAMLError) -> str:
     return f"{where}{problem}"
 
 
-
 def profile_from_dict(
     raw: dict[str, Any], path: str | Path = "<memory>", overrides: Iterable[str] | dict[str, Any] | None = None
 ) -> Profile:
@@ -240,7 +351,7 @@ def profile_from_dict(
     raw = _deepcopy(raw)
     for key, value in _parse_overrides(path, overrides):
         _apply(path, raw, key, value)
-    return _validate(path, raw)
+    return _Validator(path).profile(raw)
 
 
 def _parse_overrides(path: Path, overrides: Iterable[str] | dict[str, Any] | None) -> list[tuple[str, Any]]:
@@ -287,261 +398,235 @@ def _deepcopy(obj: Any) -> Any:
 
 # ----------------------------------------------------------------------------- validation
 
-
-def _expect(path: Path, key: str, value: Any, types: type | tuple[type, ...], what: str) -> Any:
-    if isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
-        raise ProfileError(path, key, f"{what}, got {value!r}")
-    if not isinstance(value, types):
-        raise ProfileError(path, key, f"{what}, got {value!r} ({type(value).__name__})")
-    return value
-
-
-def _name(path: Path, key: str, value: Any) -> str:
-    _expect(path, key, value, str, "a name (string)")
-    try:
-        return _key_chunk(key, value)
-    except ProtocolError as exc:
-        raise ProfileError(path, key, exc.reason) from None
+_ROOT_KEYS = ["namespace", "zenoh", "scene", "scenes", "robot", "services", "hosts"]
+_REQUIRED = {  # what a missing key should have been, by its last name
+    "namespace": "a namespace name", "id": "a scene id", "count": "a scene count (int >= 1)",
+    "name": "a robot name, e.g. tiago_dual or jvrc1", "stands_in_for": "the person id the robot replaces",
+}
+_TYPE_WORDS = {
+    "bool_type": "true or false", "float_type": "a number", "int_type": "an integer", "string_type": "a string",
+    "dict_type": "a mapping", "list_type": "a list", "int_from_float": "an integer",
+}
 
 
-def _str_list(path: Path, key: str, value: Any) -> list[str]:
-    if isinstance(value, str):
-        value = [value]
-    _expect(path, key, value, list, "a list of strings")
-    for i, v in enumerate(value):
-        _expect(path, f"{key}[{i}]", v, str, "a string")
-    return list(value)
-
-
-def _mapping(path: Path, key: str, value: Any) -> dict:
-    if value is None:
-        return {}
-    return _expect(path, key, value, dict, "a mapping")
-
-
-def _no_unknown(path: Path, key: str, given: dict, allowed: Iterable[str]) -> None:
-    allowed = list(allowed)
-    for k in given:
-        if k not in allowed:
-            raise ProfileError(path, f"{key}.{k}" if key else str(k), f"one of {allowed} (unknown key)")
-
-
-def _validate(path: Path, raw: dict) -> Profile:
-    _no_unknown(path, "", raw, ["namespace", "zenoh", "scene", "scenes", "robot", "services", "hosts"])
-    if "namespace" not in raw:
-        raise ProfileError(path, "namespace", "a namespace name (required)")
-    namespace = _name(path, "namespace", raw["namespace"])
-    zenoh = _zenoh(path, _mapping(path, "zenoh", raw.get("zenoh")))
-    scenes = _scenes(path, raw)
-    robot = _robot(path, raw.get("robot"), scenes)
-    services = _services(path, _mapping(path, "services", raw.get("services")))
-    hosts = _hosts(path, _mapping(path, "hosts", raw.get("hosts")), services)
-    profile = Profile(path, namespace, zenoh, scenes, robot, services, hosts, raw)
-    for name, cfg in services.items():
-        if hasattr(cfg, "scenes"):
-            profile.select_scenes(cfg.scenes, f"services.{name}.scenes")
-    if "router" in services and not zenoh.router:
-        raise ProfileError(path, "zenoh.router", "an endpoint for the router service to listen on (services.router is set)")
-    if any(c.kind == "retarget" or c.kind == "smooth" for c in services.values()) and robot is None:
-        raise ProfileError(path, "robot", "a robot section (retarget/smooth services need one)")
-    return profile
-
-
-def _zenoh(path: Path, z: dict) -> ZenohSection:
-    fields = [f.name for f in dataclasses.fields(ZenohSection)]
-    _no_unknown(path, "zenoh", z, fields)
-    sec = ZenohSection()
-    if "mode" in z:
-        mode = _expect(path, "zenoh.mode", z["mode"], str, f"one of {list(ZENOH_MODES)}")
-        if mode not in ZENOH_MODES:
-            raise ProfileError(path, "zenoh.mode", f"one of {list(ZENOH_MODES)}, got {mode!r}")
-        sec.mode = mode
-    if z.get("router") is not None:
-        sec.router = _endpoint(path, "zenoh.router", z["router"])
-    for k in ("listen", "connect"):
-        if k in z:
-            eps = _str_list(path, f"zenoh.{k}", z[k] or [])
-            setattr(sec, k, [_endpoint(path, f"zenoh.{k}[{i}]", e) for i, e in enumerate(eps)])
-    for k in ("multicast", "timestamping"):
-        if k in z:
-            setattr(sec, k, _expect(path, f"zenoh.{k}", z[k], bool, "true or false"))
-    for k in ("config", "router_config"):
-        m = _mapping(path, f"zenoh.{k}", z.get(k))
-        for ck in m:
-            _expect(path, f"zenoh.{k}", ck, str, "JSON5 paths like transport/link/tls/root_ca_certificate")
-        setattr(sec, k, dict(m))
-    auth = _mapping(path, "zenoh.auth", z.get("auth"))
-    _no_unknown(path, "zenoh.auth", auth, ["user", "password_file"])
-    if auth and set(auth) != {"user", "password_file"}:
-        raise ProfileError(path, "zenoh.auth", "both user and password_file (usrpwd authentication)")
-    sec.auth = {k: _expect(path, f"zenoh.auth.{k}", v, str, "a string") for k, v in auth.items()}
-    if sec.mode == "client" and not (sec.router or sec.connect):
-        raise ProfileError(path, "zenoh.connect", "an endpoint to connect to (client mode needs a router)")
-    return sec
-
-
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+$")
-
-
-def _endpoint(path: Path, key: str, value: Any) -> str:
-    _expect(path, key, value, str, "a zenoh endpoint like tcp/127.0.0.1:7447")
-    if not _ENDPOINT.match(value):
-        raise ProfileError(path, key, f"a zenoh endpoint like tcp/127.0.0.1:7447, got {value!r}")
-    return value
-
-
-def _scenes(path: Path, raw: dict) -> list[Scene]:
-    if "scene" in raw and "scenes" in raw:
-        raise ProfileError(path, "scene", "either `scene` or `scenes`, not both")
-    if "scene" in raw:
-        items, key = [raw["scene"]], "scene"
-    else:
-        items, key = raw.get("scenes"), "scenes"
-        if items is None:
-            raise ProfileError(path, "scenes", "a list of {id, persons} (required)")
-        if isinstance(items, dict):  # {count: N, persons: [...], prefix: s}
-            _no_unknown(path, key, items, ["count", "persons", "prefix"])
-            count = _expect(path, "scenes.count", items.get("count"), int, "a scene count (int >= 1)")
-            if count < 1:
-                raise ProfileError(path, "scenes.count", f"an int >= 1, got {count}")
-            prefix = str(items.get("prefix", "s"))
-            items = [{"id": f"{prefix}{i}", "persons": items.get("persons", ["p0", "p1"])} for i in range(count)]
-        _expect(path, key, items, list, "a list of {id, persons}")
-    scenes, seen = [], set()
-    for i, item in enumerate(items):
-        k = key if key == "scene" else f"scenes[{i}]"
-        item = _expect(path, k, item, dict, "a mapping {id, persons}")
-        _no_unknown(path, k, item, ["id", "persons"])
-        if "id" not in item:
-            raise ProfileError(path, f"{k}.id", "a scene id (required)")
-        sid = _name(path, f"{k}.id", item["id"])
-        if sid in seen:
-            raise ProfileError(path, f"{k}.id", f"a unique scene id ({sid!r} repeats)")
-        seen.add(sid)
-        persons = _str_list(path, f"{k}.persons", item.get("persons", ["p0", "p1"]))
-        if not 1 <= len(persons) <= 2:
-            raise ProfileError(path, f"{k}.persons", f"1 or 2 persons, got {len(persons)}")
-        for j, p in enumerate(persons):
-            _name(path, f"{k}.persons[{j}]", p)
-        if len(set(persons)) != len(persons):
-            raise ProfileError(path, f"{k}.persons", "distinct person ids")
-        scenes.append(Scene(sid, persons))
-    if not scenes:
-        raise ProfileError(path, key, "at least one scene")
-    return scenes
-
-
-def _robot(path: Path, value: Any, scenes: list[Scene]) -> RobotSection | None:
-    if value is None:
-        return None
-    r = _expect(path, "robot", value, dict, "a mapping {name, stands_in_for, urdf}")
-    _no_unknown(path, "robot", r, ["name", "stands_in_for", "urdf", "scene"])
-    if "name" not in r:
-        raise ProfileError(path, "robot.name", "a robot name, e.g. tiago_dual or jvrc1 (required)")
-    name = _name(path, "robot.name", r["name"])
-    if "stands_in_for" not in r:
-        raise ProfileError(path, "robot.stands_in_for", "the person id the robot replaces (required)")
-    person = _name(path, "robot.stands_in_for", r["stands_in_for"])
-    if r.get("scene") is not None:
-        scene_id = _name(path, "robot.scene", r["scene"])
-        match = [s for s in scenes if s.id == scene_id]
-        if not match:
-            raise ProfileError(path, "robot.scene", f"a scene id of this profile ({[s.id for s in scenes][:8]}), got {scene_id!r}")
-        if person not in match[0].persons:
-            raise ProfileError(path, "robot.stands_in_for", f"a person of scene {scene_id} ({match[0].persons}), got {person!r}")
-    else:
-        match = [s for s in scenes if person in s.persons]
-        if not match:
-            raise ProfileError(path, "robot.stands_in_for", f"a person of some scene, got {person!r}")
-        scene_id = match[0].id
-    urdf = r.get("urdf")
-    if urdf is not None:
-        _expect(path, "robot.urdf", urdf, str, "a path to a URDF or null")
-    return RobotSection(name, person, urdf, scene_id)
-
-
-def _services(path: Path, s: dict) -> dict[str, ServiceConfig]:
-    out: dict[str, ServiceConfig] = {}
-    for name, body in s.items():
-        key = f"services.{name}"
-        _name(path, key, str(name))
-        body = _mapping(path, key, body)
-        kind = body.get("kind", name)
-        if kind not in CONFIG_FOR_KIND:
-            raise ProfileError(path, f"{key}.kind" if "kind" in body else key,
-                               f"a service kind, one of {list(CONFIG_FOR_KIND)} (got {kind!r})")
-        cls = CONFIG_FOR_KIND[kind]
-        flds = {f.name: f for f in dataclasses.fields(cls)}
-        _no_unknown(path, key, body, flds)
-        cfg = cls(kind=kind)
-        for k, v in body.items():
-            if k == "kind":
-                continue
-            setattr(cfg, k, _typed(path, f"{key}.{k}", v, getattr(cls(), k)))
-        for k in ("rate_hz", "stale_after_ms", "chunk_ms", "interval_s"):
-            if hasattr(cfg, k) and getattr(cfg, k) <= 0:
-                raise ProfileError(path, f"{key}.{k}", f"a positive number, got {getattr(cfg, k)}")
-        if isinstance(cfg, ForecastConfig):
-            for k in ("max_batch", "threads"):
-                if getattr(cfg, k) < 1:
-                    raise ProfileError(path, f"{key}.{k}", f"an int >= 1, got {getattr(cfg, k)}")
-            for k in ("grace_ms", "batch_window_ms"):
-                if getattr(cfg, k) < 0:
-                    raise ProfileError(path, f"{key}.{k}", f"a number >= 0, got {getattr(cfg, k)}")
-        out[str(name)] = cfg
-    if list(k.kind for k in out.values()).count("router") > 1:
-        raise ProfileError(path, "services", "at most one router service")
+def _key(prefix: str, loc: tuple) -> str:
+    out = prefix
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out
 
 
-def _typed(path: Path, key: str, value: Any, default: Any) -> Any:
-    """Check a service option against the type of its default."""
-    if key.endswith(".scenes"):
-        return value
-    if isinstance(default, bool):
-        return _expect(path, key, value, bool, "true or false")
-    if isinstance(default, float):
-        return float(_expect(path, key, value, (int, float), "a number"))
-    if isinstance(default, int):
-        return _expect(path, key, value, int, "an integer")
-    if isinstance(default, dict):
-        return _expect(path, key, value, dict, "a mapping")
-    if default is None or isinstance(default, str):
-        if value is None and default is None:
+def _got(value: Any) -> str:
+    return f"got {value!r}" if isinstance(value, (bool, type(None))) else f"got {value!r} ({type(value).__name__})"
+
+
+def _expected(err: dict, fields: list[str]) -> str:
+    """One pydantic error in the profile's own words."""
+    kind, value, ctx = err["type"], err.get("input"), err.get("ctx") or {}
+    if kind == "missing" or kind == "missing_argument":
+        return f"{_REQUIRED.get(str(err['loc'][-1]), 'a value')} (required)"
+    if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        return f"one of {fields} (unknown key)"
+    if kind == "value_error":
+        return str(ctx.get("error", err["msg"]))
+    if kind in _TYPE_WORDS:
+        return f"{_TYPE_WORDS[kind]}, {_got(value)}"
+    if kind == "greater_than" and ctx.get("gt") == 0:
+        return f"a positive number, got {value!r}"
+    if kind == "greater_than_equal":
+        return f"a number >= {ctx['ge']}, got {value!r}"
+    if kind == "dataclass_type":
+        return f"a mapping, {_got(value)}"
+    return f"{err['msg'][0].lower()}{err['msg'][1:]}, {_got(value)}"
+
+
+class _Validator:
+    """Collects every problem of one profile, then raises them together."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.problems: list[tuple[str, str]] = []
+
+    def fail(self, key: str, expected: str) -> None:
+        self.problems.append((key, expected))
+
+    def section(self, cls: type, key: str, value: Any) -> Any:
+        """``value`` validated as ``cls``, or None after recording its problems."""
+        if not isinstance(value, dict):
+            self.fail(key, f"a mapping, {_got(value)}")
             return None
-        return _expect(path, key, value, str, "a string")
-    return value
+        try:
+            return TypeAdapter(cls).validate_python(value)
+        except ValidationError as exc:
+            fields = list(cls.__dataclass_fields__)
+            for err in exc.errors():
+                self.fail(_key(key, err["loc"]), _expected(err, fields))
+            return None
 
+    def profile(self, raw: dict) -> Profile:
+        for k in raw:
+            if k not in _ROOT_KEYS:
+                self.fail(str(k), f"one of {_ROOT_KEYS} (unknown key)")
+        namespace = None
+        if "namespace" not in raw:
+            self.fail("namespace", "a namespace name (required)")
+        elif not isinstance(raw["namespace"], str):
+            self.fail("namespace", f"a name (string), {_got(raw['namespace'])}")
+        else:
+            try:
+                namespace = _key_chunk("namespace", raw["namespace"])
+            except ProtocolError as exc:
+                self.fail("namespace", exc.reason)
+        zenoh = self.section(ZenohSection, "zenoh", raw.get("zenoh") or {})
+        if zenoh is not None:
+            self.zenoh_checks(zenoh)
+        scenes = self.scenes(raw)
+        robot = self.section(RobotSection, "robot", raw["robot"]) if raw.get("robot") is not None else None
+        services = self.services(raw.get("services") or {})
+        hosts = self.hosts(raw.get("hosts") or {}, services)
+        if not self.problems:
+            profile = Profile(self.path, namespace, zenoh, scenes, robot, services, hosts, raw)
+            self.cross_checks(profile, raw)
+        if self.problems:
+            raise ProfileError(self.path, *self.problems[0], more=self.problems[1:])
+        return profile
 
-def _hosts(path: Path, h: dict, services: dict[str, ServiceConfig]) -> dict[str, list[str]]:
-    out = {}
-    for host, names in h.items():
-        names = _str_list(path, f"hosts.{host}", names)
-        for i, n in enumerate(names):
-            if n not in services:
-                raise ProfileError(path, f"hosts.{host}[{i}]", f"a service of this profile ({sorted(services)}), got {n!r}")
-        out[str(host)] = names
-    return out
+    def zenoh_checks(self, z: ZenohSection) -> None:
+        auth = z.auth
+        for k in auth:
+            if k not in ("user", "password_file"):
+                self.fail(f"zenoh.auth.{k}", "one of ['user', 'password_file'] (unknown key)")
+        if auth and set(auth) != {"user", "password_file"}:
+            self.fail("zenoh.auth", "both user and password_file (usrpwd authentication)")
+        for k, v in auth.items():
+            if not isinstance(v, str):
+                self.fail(f"zenoh.auth.{k}", f"a string, {_got(v)}")
+        if z.mode == "client" and not (z.router or z.connect):
+            self.fail("zenoh.connect", "an endpoint to connect to (client mode needs a router)")
+
+    def scenes(self, raw: dict) -> list[Scene]:
+        if "scene" in raw and "scenes" in raw:
+            self.fail("scene", "either `scene` or `scenes`, not both")
+            return []
+        if "scene" in raw:
+            items, key = [raw["scene"]], "scene"
+        else:
+            items, key = raw.get("scenes"), "scenes"
+            if items is None:
+                self.fail("scenes", "a list of {id, persons} (required)")
+                return []
+            if isinstance(items, dict):
+                spec = self.section(SceneCount, "scenes", items)
+                if spec is None:
+                    return []
+                items = [{"id": f"{spec.prefix}{i}", "persons": list(spec.persons)} for i in range(spec.count)]
+            if not isinstance(items, list):
+                self.fail(key, f"a list of {{id, persons}}, {_got(items)}")
+                return []
+        scenes, seen = [], set()
+        for i, item in enumerate(items):
+            k = key if key == "scene" else f"scenes[{i}]"
+            scene = self.section(Scene, k, item)
+            if scene is None:
+                continue
+            if scene.id in seen:
+                self.fail(f"{k}.id", f"a unique scene id ({scene.id!r} repeats)")
+            seen.add(scene.id)
+            scenes.append(scene)
+        if not items:
+            self.fail(key, "at least one scene")
+        return scenes
+
+    def services(self, s: Any) -> dict[str, ServiceConfig]:
+        if not isinstance(s, dict):
+            self.fail("services", f"a mapping, {_got(s)}")
+            return {}
+        out: dict[str, ServiceConfig] = {}
+        for name, body in s.items():
+            key = f"services.{name}"
+            try:
+                _key_chunk(key, str(name))
+            except ProtocolError as exc:
+                self.fail(key, exc.reason)
+                continue
+            body = {} if body is None else body
+            kind = body.get("kind", name) if isinstance(body, dict) else name
+            if kind not in CONFIG_FOR_KIND:
+                self.fail(f"{key}.kind" if "kind" in body else key,
+                          f"a service kind, one of {list(CONFIG_FOR_KIND)} (got {kind!r})")
+                continue
+            cfg = self.section(CONFIG_FOR_KIND[kind], key, {**body, "kind": kind} if isinstance(body, dict) else body)
+            if cfg is not None:
+                out[str(name)] = cfg
+        if [c.kind for c in out.values()].count("router") > 1:
+            self.fail("services", "at most one router service")
+        return out
+
+    def hosts(self, h: Any, services: dict[str, ServiceConfig]) -> dict[str, list[str]]:
+        if not isinstance(h, dict):
+            self.fail("hosts", f"a mapping, {_got(h)}")
+            return {}
+        out = {}
+        for host, names in h.items():
+            names = _as_list(names)
+            if not isinstance(names, list):
+                self.fail(f"hosts.{host}", f"a list of service names, {_got(names)}")
+                continue
+            for i, n in enumerate(names):
+                if n not in services:
+                    self.fail(f"hosts.{host}[{i}]", f"a service of this profile ({sorted(services)}), got {n!r}")
+            out[str(host)] = list(names)
+        return out
+
+    def cross_checks(self, profile: Profile, raw: dict) -> None:
+        """What one section alone cannot say: references between sections."""
+        for name, cfg in profile.services.items():
+            if hasattr(cfg, "scenes"):
+                _, problem = _select(f"services.{name}.scenes", cfg.scenes, profile.scenes)
+                if problem:
+                    self.fail(*problem)
+        kinds = {c.kind for c in profile.services.values()}
+        if "router" in kinds and not profile.zenoh.router:
+            self.fail("zenoh.router", "an endpoint for the router service to listen on (services.router is set)")
+        if kinds & {"retarget", "smooth"} and profile.robot is None:
+            self.fail("robot", "a robot section (retarget/smooth services need one)")
+        robot = profile.robot
+        if robot is None:
+            return
+        if robot.scene is not None:
+            match = [s for s in profile.scenes if s.id == robot.scene]
+            if not match:
+                self.fail("robot.scene", f"a scene id of this profile ({profile.scene_ids()[:8]}), got {robot.scene!r}")
+            elif robot.stands_in_for not in match[0].persons:
+                self.fail("robot.stands_in_for",
+                          f"a person of scene {robot.scene} ({match[0].persons}), got {robot.stands_in_for!r}")
+        else:
+            match = [s for s in profile.scenes if robot.stands_in_for in s.persons]
+            if not match:
+                self.fail("robot.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
+            else:
+                robot.scene = match[0].id
 
 
 _SHARD = re.compile(r"^shard\s+(\d+)\s*/\s*(\d+)$")
 
 
-def _select(path: Path, key: str, selector: Any, scenes: list[Scene]) -> list[Scene]:
+def _select(key: str, selector: Any, scenes: list[Scene]) -> tuple[list[Scene], tuple[str, str] | None]:
+    """Scenes a selector picks, or the (key, expected) problem with it."""
     if selector in (None, "all", "*"):
-        return list(scenes)
+        return list(scenes), None
     if isinstance(selector, str):
         m = _SHARD.match(selector.strip())
         if not m:
-            raise ProfileError(path, key, f"'all', a list of scene ids or 'shard k/n', got {selector!r}")
+            return [], (key, f"'all', a list of scene ids or 'shard k/n', got {selector!r}")
         k, n = int(m.group(1)), int(m.group(2))
         if n < 1 or not 0 <= k < n:
-            raise ProfileError(path, key, f"'shard k/n' with 0 <= k < n, got {selector!r}")
-        return [s for i, s in enumerate(scenes) if i % n == k]
+            return [], (key, f"'shard k/n' with 0 <= k < n, got {selector!r}")
+        return [s for i, s in enumerate(scenes) if i % n == k], None
     if isinstance(selector, list):
         ids = {s.id: s for s in scenes}
         for i, sid in enumerate(selector):
             if sid not in ids:
-                raise ProfileError(path, f"{key}[{i}]", f"a scene id of this profile ({sorted(ids)}), got {sid!r}")
-        return [ids[sid] for sid in selector]
-    raise ProfileError(path, key, f"'all', a list of scene ids or 'shard k/n', got {selector!r}")
+                return [], (f"{key}[{i}]", f"a scene id of this profile ({sorted(ids)}), got {sid!r}")
+        return [ids[sid] for sid in selector], None
+    return [], (key, f"'all', a list of scene ids or 'shard k/n', got {selector!r}")

@@ -133,3 +133,27 @@ def test_bad_overrides(tmp_path, override, key):
 def test_missing_file_is_named(tmp_path):
     with pytest.raises(ProfileError, match="nope.yaml: <file>"):
         load_profile(tmp_path / "nope.yaml")
+
+
+def test_every_problem_of_a_file_is_reported_at_once(tmp_path):
+    raw = _base(colour="red", zenoh={"router": "tcp/127.0.0.1:7447", "multicast": "no"},
+                services={"router": {}, "ingest": {"rate_hz": 0, "rate": 3}, "forecast": {"max_batch": "many"}})
+    err = _bad(tmp_path, raw)
+    keys = [k for k, _ in err.problems]
+    assert sorted(keys) == sorted(["colour", "zenoh.multicast", "services.ingest.rate_hz", "services.ingest.rate",
+                                   "services.forecast.max_batch"]), str(err)
+    lines = str(err).splitlines()
+    assert len(lines) == 5 and all(line.startswith(f"{tmp_path / 'bad.yaml'}: ") for line in lines)
+    assert any(line.endswith("services.ingest.rate_hz: a positive number, got 0") for line in lines)
+
+
+def test_duplicate_yaml_keys_are_refused(tmp_path):
+    text = "namespace: a\nscenes: [{id: s0}]\nservices:\n  ingest: {rate_hz: 30}\n  ingest: {rate_hz: 10}\n"
+    err = _bad(tmp_path, text)
+    assert err.key == "<yaml>" and "duplicate key 'ingest'" in err.expected and "line 5" in err.expected
+
+
+def test_a_service_kind_is_one_declaration():
+    from services.profile import CONFIG_FOR_KIND, SERVICE_KINDS
+    assert set(SERVICE_KINDS) >= {"router", "ingest", "forecast", "retarget", "smooth", "recorder", "monitor"}
+    assert all(cls.KIND == kind for kind, cls in CONFIG_FOR_KIND.items())
