@@ -12,6 +12,7 @@ one zenoh network.
 | ``echo/<ns>/scene/<scene>/intent`` | Intent | CLI, apps | on change |
 | ``echo/<ns>/robot/<robot>/target`` | JointTarget | retarget | per forecast |
 | ``echo/<ns>/robot/<robot>/command`` | JointCommand | smooth | control rate |
+| ``echo/<ns>/robot/<robot>/state`` | JointState | sim, ros2 bridge | control rate / robot rate |
 | ``echo/<ns>/stats/<service>`` | ServiceStats | every service | 1 Hz |
 | ``echo/<ns>/health/<service>`` | liveliness token | every service | while alive |
 """
@@ -77,6 +78,10 @@ def robot_command(ns: str, robot: str) -> str:
     return f"{namespace_root(ns)}/robot/{_chunk('robot', robot)}/command"
 
 
+def robot_state(ns: str, robot: str) -> str:
+    return f"{namespace_root(ns)}/robot/{_chunk('robot', robot)}/state"
+
+
 def stats(ns: str, service: str) -> str:
     return f"{namespace_root(ns)}/stats/{_chunk('service', service)}"
 
@@ -115,7 +120,7 @@ class ParsedKey:
     """What a concrete key names; `kind` is the message kind carried on it."""
 
     ns: str
-    kind: str  # skeleton | external | forecast | intent | target | command | stats | health
+    kind: str  # skeleton | external | forecast | intent | target | command | state | stats | health
     scene: str | None = None
     person: str | None = None
     robot: str | None = None
@@ -138,7 +143,7 @@ def parse(key: str) -> ParsedKey:
         return ParsedKey(ns, rest[4], **chunks(scene=rest[1], person=rest[3]))
     if rest[0] == "scene" and len(rest) == 3 and rest[2] in ("forecast", "intent"):
         return ParsedKey(ns, rest[2], **chunks(scene=rest[1]))
-    if rest[0] == "robot" and len(rest) == 3 and rest[2] in ("target", "command"):
+    if rest[0] == "robot" and len(rest) == 3 and rest[2] in ("target", "command", "state"):
         return ParsedKey(ns, rest[2], **chunks(robot=rest[1]))
     if rest[0] in ("stats", "health") and len(rest) == 2:
         return ParsedKey(ns, rest[0], **chunks(service=rest[1]))
@@ -152,6 +157,7 @@ KEY_TABLE: list[tuple[str, str, str, str]] = [
     ("echo/<ns>/scene/<scene>/intent", "Intent", "CLI, apps", "on change"),
     ("echo/<ns>/robot/<robot>/target", "JointTarget", "retarget", "per forecast"),
     ("echo/<ns>/robot/<robot>/command", "JointCommand", "smooth", "control rate"),
+    ("echo/<ns>/robot/<robot>/state", "JointState", "sim, ros2 bridge", "control rate / robot rate"),
     ("echo/<ns>/stats/<service>", "ServiceStats", "every service", "1 Hz"),
     ("echo/<ns>/health/<service>", "liveliness token", "every service", "while alive"),
 ]

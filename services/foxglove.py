@@ -13,6 +13,7 @@ message (so nothing is lost) and adds:
 | ``/tf`` | foxglove.FrameTransforms | world → robot root (where it stands) and every URDF joint, from FK |
 | ``/foxglove/robot/<robot>/links`` | foxglove.SceneUpdate | the robot's link drawing in its root frame |
 | ``/foxglove/robot/<robot>/joints`` | foxglove.JointStates | every JointCommand, plot-friendly |
+| ``/foxglove/robot/<robot>/state`` | foxglove.JointStates | every measured JointState (sim, ROS 2 robot) |
 
 Schemas come from the ``foxglove-schemas-protobuf`` package (Foxglove's published .proto
 definitions, precompiled); each MCAP schema record holds the full FileDescriptorSet.
@@ -208,6 +209,19 @@ class FoxgloveMessages:
             j.name, j.position, j.velocity, j.acceleration = n, float(p), float(v), float(a)
         return f"/foxglove/robot/{cmd.robot}/joints", js
 
+    def measured_joint_states(self, state, t_ns: int) -> tuple[str, Any]:
+        """A measured JointState; velocity/effort only where the source measured them."""
+        js = self.JointStates()
+        _stamp(js.timestamp, t_ns)
+        for i, (n, p) in enumerate(zip(state.joint_names, state.positions)):
+            j = js.joints.add()
+            j.name, j.position = n, float(p)
+            if state.velocities is not None:
+                j.velocity = float(state.velocities[i])
+            if state.efforts is not None:
+                j.effort = float(state.efforts[i])
+        return f"/foxglove/robot/{state.robot}/state", js
+
     def robot_frames(self, fig, times: list[int], q: np.ndarray, bases: list[tuple[np.ndarray, np.ndarray]]
                      ) -> list[tuple[str, int, Any]]:
         """/tf and the link drawing for joint vectors q (B, J) at `times`, standing at `bases`."""
@@ -300,6 +314,9 @@ class FoxgloveExporter:
         for name, rt in sorted(self.tl.robots.items()):
             for t, cmd in zip(rt.commands.times, rt.commands.items):
                 topic, js = self.fm.joint_states(cmd, t)
+                out.append((topic, t, js))
+            for t, state in zip(rt.states.times, rt.states.items):
+                topic, js = self.fm.measured_joint_states(state, t)
                 out.append((topic, t, js))
             fig = load_figure(name, self.robot_search_path, self.notes)
             times = rt.commands.times or rt.targets.times

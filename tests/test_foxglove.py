@@ -57,9 +57,11 @@ def test_channel_schema_names(exported):
     assert schemas[f"/foxglove/{SCENE}/forecast"] == "foxglove.SceneUpdate"
     assert schemas[f"/foxglove/{SCENE}/intent"] == "foxglove.SceneUpdate"
     assert schemas["/foxglove/robot/tiago_dual/joints"] == "foxglove.JointStates"
+    assert schemas["/foxglove/robot/tiago_dual/state"] == "foxglove.JointStates"
     originals = {t: s for t, s in schemas.items() if t.startswith("echo/")}
     assert set(originals.values()) == {"echo_hri.v1.SkeletonFrame", "echo_hri.v1.Forecast", "echo_hri.v1.Intent",
-                                       "echo_hri.v1.JointTarget", "echo_hri.v1.JointCommand"}
+                                       "echo_hri.v1.JointTarget", "echo_hri.v1.JointCommand",
+                                       "echo_hri.v1.JointState"}
     if not _robot_reason():
         assert schemas["/tf"] == "foxglove.FrameTransforms"
         assert schemas["/foxglove/robot/tiago_dual/links"] == "foxglove.SceneUpdate"
@@ -181,3 +183,15 @@ def test_no_copy_and_cli(exported, tmp_path):
     assert schemas and all(name.startswith("foxglove.") for name in schemas.values())
     same = CliRunner().invoke(app, ["export-foxglove", str(src), str(src)])
     assert same.exit_code == 2 and "overwrite" in same.output
+
+
+def test_measured_joint_states_exported(exported):
+    info, _, messages, _ = exported
+    states = messages["/foxglove/robot/tiago_dual/state"]
+    assert len(states) == info["states"]
+    originals = [decode_key("echo/test/robot/tiago_dual/state", m.data)
+                 for m, _ in messages["echo/test/robot/tiago_dual/state"]]
+    for (_, js), orig in zip(states, originals):
+        assert [j.name for j in js.joints] == list(orig.joint_names)
+        np.testing.assert_allclose([j.position for j in js.joints], orig.positions, atol=1e-6)
+        assert js.timestamp.ToNanoseconds() == orig.stamp_ns

@@ -24,6 +24,7 @@ def test_build_parse_round_trip(ns, scene, person, robot, service):
         (keys.intent(ns, scene), keys.ParsedKey(ns, "intent", scene=scene)),
         (keys.robot_target(ns, robot), keys.ParsedKey(ns, "target", robot=robot)),
         (keys.robot_command(ns, robot), keys.ParsedKey(ns, "command", robot=robot)),
+        (keys.robot_state(ns, robot), keys.ParsedKey(ns, "state", robot=robot)),
         (keys.stats(ns, service), keys.ParsedKey(ns, "stats", service=service)),
         (keys.health(ns, service), keys.ParsedKey(ns, "health", service=service)),
     ]
@@ -39,15 +40,16 @@ def test_concrete_keys_match_the_documented_table():
     assert keys.intent("demo", "s0") == "echo/demo/scene/s0/intent"
     assert keys.robot_target("demo", "tiago_dual") == "echo/demo/robot/tiago_dual/target"
     assert keys.robot_command("demo", "jvrc1") == "echo/demo/robot/jvrc1/command"
+    assert keys.robot_state("demo", "jvrc1") == "echo/demo/robot/jvrc1/state"
     assert keys.stats("demo", "forecast") == "echo/demo/stats/forecast"
     assert keys.health("demo", "forecast") == "echo/demo/health/forecast"
     templates = [row[0] for row in keys.KEY_TABLE]
-    assert len(templates) == 8 and all(t.startswith("echo/<ns>/") for t in templates)
+    assert len(templates) == 9 and all(t.startswith("echo/<ns>/") for t in templates)
     # Each template, filled in, parses to a kind: the table and parse agree.
     filled = [t.replace("<ns>", "n").replace("<scene>", "s").replace("<person>", "p")
               .replace("<robot>", "r").replace("<service>", "v") for t in templates]
     assert sorted(keys.parse(k).kind for k in filled) == sorted(
-        ["skeleton", "external", "forecast", "intent", "target", "command", "stats", "health"])
+        ["skeleton", "external", "forecast", "intent", "target", "command", "state", "stats", "health"])
 
 
 def test_wildcards_cover_their_streams():
@@ -99,7 +101,7 @@ def test_wildcard_helpers_validate_a_given_scene():
     "key",
     [
         "", "echo", "echo/n", "other/n/stats/x", "echo/n/stats", "echo/n/stats/x/y", "echo/n/scene/s/human/p/pose",
-        "echo/n/scene/s/human/p", "echo/n/scene/s/forecast/extra", "echo/n/robot/r/state", "echo/n/unknown/x",
+        "echo/n/scene/s/human/p", "echo/n/scene/s/forecast/extra", "echo/n/robot/r/pose", "echo/n/unknown/x",
         "echo/n/scene/*/forecast", "echo/n/scene/s/human/**/skeleton", "echo//scene/s/forecast",
         "echo/n/robot//target", "echo/*/stats/x", "echo/n/stats/$x",
     ],
@@ -114,5 +116,5 @@ def test_parse_errors_name_the_bad_chunk():
         keys.parse("echo/n/scene/*/human/p/skeleton")
     assert info.value.field == "scene"
     with pytest.raises(ProtocolError) as info:
-        keys.parse("echo/n/robot/r/state")
+        keys.parse("echo/n/robot/r/pose")
     assert info.value.field == "key"

@@ -23,6 +23,7 @@ from protocol.messages import (
     Forecast,
     Intent,
     JointCommand,
+    JointState,
     JointTarget,
     LatencySummary,
     ServiceStats,
@@ -105,6 +106,17 @@ def joint_commands(draw):
     )
 
 
+@st.composite
+def joint_states(draw):
+    joint_names = draw(unique_lists(labels, 1, 8))
+    j = len(joint_names)
+    return JointState(
+        robot=draw(names), joint_names=joint_names, positions=draw(f32_arrays((j,))), stamp_ns=draw(times),
+        seq=draw(seqs), velocities=draw(st.none() | f32_arrays((j,))), efforts=draw(st.none() | f32_arrays((j,))),
+        source=draw(texts), command_seq=draw(seqs), input_capture_time_ns=draw(times),
+    )
+
+
 latency_summaries = st.builds(LatencySummary, nonneg, nonneg, nonneg, seqs)
 
 
@@ -119,7 +131,7 @@ def service_stats(draw):
 
 STRATEGIES = {
     SkeletonFrame: skeleton_frames(), Forecast: forecasts(), Intent: intents(), JointTarget: joint_targets(),
-    JointCommand: joint_commands(), ServiceStats: service_stats(),
+    JointCommand: joint_commands(), JointState: joint_states(), ServiceStats: service_stats(),
 }
 any_message = st.one_of(*STRATEGIES.values())
 
@@ -144,6 +156,11 @@ def example_target() -> JointTarget:
 def example_command() -> JointCommand:
     z = np.zeros(3, np.float32)
     return JointCommand("tiago_dual", ["a", "b", "c"], z, z, z, 9, 8, 1)
+
+
+def example_state() -> JointState:
+    z = np.zeros(3, np.float32)
+    return JointState("tiago_dual", ["a", "b", "c"], z, 9, 1, velocities=z, source="sim", command_seq=4)
 
 
 def pb_of(msg) -> object:
@@ -321,6 +338,7 @@ def test_skeleton_layout_and_joint_count_are_checked():
         (JointTarget, example_target(), "robot"),
         (JointTarget, example_target(), "person"),
         (JointCommand, example_command(), "robot"),
+        (JointState, example_state(), "robot"),
         (ServiceStats, ServiceStats("svc", 0, 0.0), "service"),
     ],
 )
@@ -439,7 +457,8 @@ def test_message_for_kind_covers_every_data_key():
     built = {
         keys.skeleton(ns, "s", "p"): SkeletonFrame, keys.external_skeleton(ns, "s", "p"): SkeletonFrame,
         keys.forecast(ns, "s"): Forecast, keys.intent(ns, "s"): Intent, keys.robot_target(ns, "r"): JointTarget,
-        keys.robot_command(ns, "r"): JointCommand, keys.stats(ns, "svc"): ServiceStats,
+        keys.robot_command(ns, "r"): JointCommand, keys.robot_state(ns, "r"): JointState,
+        keys.stats(ns, "svc"): ServiceStats,
     }
     for key, cls in built.items():
         assert MESSAGE_FOR_KIND[keys.parse(key).kind] is cls
@@ -604,7 +623,7 @@ def test_construction_from_wild_values_raises_only_protocol_error(cls):
     field_names = [f.name for f in dataclasses.fields(cls)]
     valid_example = {
         SkeletonFrame: example_skeleton(), Forecast: example_forecast(), Intent: Intent("s0", "t", 0),
-        JointTarget: example_target(), JointCommand: example_command(),
+        JointTarget: example_target(), JointCommand: example_command(), JointState: example_state(),
         ServiceStats: ServiceStats("svc", 0, 0.0, latency_ms={"e": LatencySummary(1, 2, 3, 4)}),
         LatencySummary: LatencySummary(1, 2, 3, 4),
     }[cls]
@@ -624,3 +643,17 @@ def test_construction_from_wild_values_raises_only_protocol_error(cls):
             assert decode(cls, encode(msg)) == msg
 
     check()
+
+
+def test_joint_state_rejects_wrong_lengths_and_nan():
+    p = pb_of(example_state())
+    p.velocities = np.zeros(2, np.float32).tobytes()
+    assert_rejected(JointState, p.SerializeToString(), "velocities")
+    p = pb_of(example_state())
+    p.positions = np.array([0, np.nan, 0], np.float32).tobytes()
+    assert_rejected(JointState, p.SerializeToString(), "positions")
+    p = pb_of(example_state())
+    p.efforts = np.zeros(4, np.float32).tobytes()
+    assert_rejected(JointState, p.SerializeToString(), "efforts")
+    back = decode(JointState, encode(JointState("r", ["a"], [0.5], 1, 2)))
+    assert back.velocities is None and back.efforts is None  # "not measured" survives the wire

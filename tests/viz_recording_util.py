@@ -16,7 +16,7 @@ from echo_model.recording_io import RecordingWriter
 from protocol import keys
 from protocol.codec import MESSAGE_FOR_KIND, encode, schema
 from protocol.layouts import INTERGEN22_JOINTS
-from protocol.messages import Forecast, Intent, JointCommand, JointTarget, SkeletonFrame
+from protocol.messages import Forecast, Intent, JointCommand, JointState, JointTarget, SkeletonFrame
 
 NS, SCENE = "test", "s0"
 FPS = 30.0
@@ -95,6 +95,11 @@ def write_demo_recording(
                            velocities=np.zeros_like(pos), accelerations=np.zeros_like(pos), stamp_ns=stamp,
                            input_capture_time_ns=stamp - 20_000_000, seq=k)
         items.append((keys.robot_command(NS, robot), cmd, stamp))
+        if k % 2 == 1:  # a simulated robot's measured state, one command behind, at 50 Hz
+            state = JointState(robot=robot, joint_names=robot_joints, positions=pos * 0.98, stamp_ns=stamp + 1_000_000,
+                               seq=k // 2, velocities=np.zeros_like(pos), source="sim", command_seq=k,
+                               input_capture_time_ns=stamp - 20_000_000)
+            items.append((keys.robot_state(NS, robot), state, stamp + 1_000_000))
     items.sort(key=lambda it: it[2])
     with RecordingWriter(path) as w:
         for topic, msg, log_time in items:
@@ -102,5 +107,5 @@ def write_demo_recording(
             w.write(cid, encode(msg), log_time, log_time, getattr(msg, "seq", 0))
     return {
         "frames": n_frames, "first_ns": T0_NS, "last_ns": T0_NS + (n_frames - 1) * dt, "forecasts": n_frames // 3,
-        "commands": n_cmd, "robot": robot, "joints": robot_joints, "persons": list(persons),
+        "commands": n_cmd, "states": n_cmd // 2, "robot": robot, "joints": robot_joints, "persons": list(persons),
     }

@@ -26,7 +26,7 @@ from protocol import keys
 from protocol.codec import MESSAGE_ENCODING, decode_key
 from protocol.errors import ProtocolError
 from protocol.layouts import get_layout
-from protocol.messages import Forecast, Intent, JointCommand, JointTarget, SkeletonFrame
+from protocol.messages import Forecast, Intent, JointCommand, JointState, JointTarget, SkeletonFrame
 
 log = logging.getLogger("echo_model.viz.timeline")
 
@@ -98,6 +98,7 @@ class RobotTimeline:
     robot: str
     commands: Track[JointCommand] = field(default_factory=Track)
     targets: Track[JointTarget] = field(default_factory=Track)
+    states: Track[JointState] = field(default_factory=Track)  # measured (sim, ROS 2 bridge)
 
     def joint_names(self) -> list[str] | None:
         if len(self.commands):
@@ -179,6 +180,8 @@ def load_timeline(path: str | Path) -> Timeline:
             tl.robots.setdefault(msg.robot, RobotTimeline(msg.robot)).commands.add(msg.stamp_ns, msg)
         elif isinstance(msg, JointTarget):
             tl.robots.setdefault(msg.robot, RobotTimeline(msg.robot)).targets.add(msg.start_time_ns, msg)
+        elif isinstance(msg, JointState):
+            tl.robots.setdefault(msg.robot, RobotTimeline(msg.robot)).states.add(msg.stamp_ns, msg)
         else:
             tl.ignored[rec.topic] += 1
     tl.report = report
