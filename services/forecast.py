@@ -22,27 +22,65 @@ from typing import Any, Iterator
 import numpy as np
 
 from services.profile import ForecastConfig, Profile, Scene
+from services.timecheck import DEFAULT_MAX_FUTURE_MS, describe, stamp_problem
 
 log = logging.getLogger("echo.forecast")
+MAX_WARNED = 256  # distinct (scene, person, reason, source) warnings logged; later ones only counted
+
+
+RESYNC_AFTER = 3  # this many frames in a row older than the newest: the newest was the outlier
 
 
 class RingBuffer:
-    """The last ``size`` frames of one person, oldest first on read."""
+    """The last ``size`` frames of one person, oldest first on read.
+
+    Also who feeds it: ``owner`` (the frames' ``source_id``) and when that source was last heard
+    (``owner_seen``, monotonic arrival), for one-source-per-person arbitration.
+    """
 
     def __init__(self, size: int, joints: int = 22) -> None:
         self.data = np.zeros((size, joints, 3), np.float32)
+        self.captures = np.zeros(size, np.int64)
         self.size = size
         self.count = 0
         self.head = 0  # next write index
         self.last_capture_ns = 0
         self.last_seq = -1
+        self.owner: str | None = None
+        self.owner_seen = 0.0
+        self.late = 0  # consecutive out-of-order frames of the owner
 
     def push(self, joints: np.ndarray, capture_ns: int, seq: int) -> None:
         self.data[self.head] = joints
+        self.captures[self.head] = capture_ns
         self.head = (self.head + 1) % self.size
         self.count += 1
         self.last_capture_ns = capture_ns
         self.last_seq = seq
+        self.late = 0
+
+    def drop_newer(self, capture_ns: int) -> int:
+        """Remove the newest frames stamped at or after ``capture_ns``; returns how many.
+
+        Why: a single frame stamped ahead (within the skew allowance) would otherwise make the
+        source's next frames "out of order" until its clock caught up with that stamp.
+        """
+        n = 0
+        while min(self.count, self.size) - n > 0 and self.captures[(self.head - 1 - n) % self.size] >= capture_ns:
+            n += 1
+        if n:
+            self.head = (self.head - n) % self.size
+            self.count = min(self.count, self.size) - n  # not full until refilled: no stale slot is read
+            prev = (self.head - 1) % self.size
+            self.last_capture_ns = int(self.captures[prev]) if self.count else 0
+        return n
+
+    def reset(self) -> None:
+        """Forget the frames (a new source takes over: two trackers' poses never mix in one window)."""
+        self.count = self.head = 0
+        self.last_capture_ns = 0
+        self.last_seq = -1
+        self.late = 0
 
     @property
     def full(self) -> bool:
@@ -57,7 +95,7 @@ class SceneState:
     scene: Scene
     buffers: dict[str, RingBuffer]
     used_ns: dict[str, int] = field(default_factory=dict)  # capture time used by the last forecast
-    pending_since: float | None = None  # arrival (monotonic) of the scene's newest frame, until forecast
+    pending_since: float | None = None  # arrival (monotonic) of the first frame since the last forecast
     newest_ns: int = 0  # capture time of the scene's newest frame
     intent: str = ""
     seq: int = 0
@@ -79,32 +117,72 @@ class Scheduler:
     """Buffers, due-ness and intents of the scenes one worker owns (zenoh- and torch-free)."""
 
     def __init__(self, scenes: list[Scene], observe_frames: int, stale_after_ms: float = 1000.0,
-                 grace_ms: float = 50.0, batch_window_ms: float = 0.0) -> None:
+                 grace_ms: float = 50.0, batch_window_ms: float = 0.0, max_future_ms: float = DEFAULT_MAX_FUTURE_MS,
+                 failover_ms: float = 500.0) -> None:
         self.observe = observe_frames
+        self.stale_ms = stale_after_ms
         self.stale_ns = int(stale_after_ms * 1e6)
+        self.max_future_ms = max_future_ms
+        self.failover_s = failover_ms / 1e3
         self.grace_s = grace_ms / 1e3
         self.window_s = batch_window_ms / 1e3
         self.hold_until: float | None = None
+        self.failovers = 0
+        self.resyncs = 0
         self.scenes = {s.id: SceneState(s, {p: RingBuffer(observe_frames) for p in s.persons}) for s in scenes}
 
     def add(self, scene: str, person: str, joints: np.ndarray, capture_ns: int, seq: int,
-            now: float | None = None) -> str | None:
-        """Buffer a frame; returns why it was dropped (or None)."""
+            now: float | None = None, source_id: str = "", wall_ns: int | None = None) -> str | None:
+        """Buffer a frame; returns why it was dropped (or None).
+
+        In order: a capture time beyond ``wall_ns + max_future_ms`` or older than the stale
+        window is ``future``/``stale``; a frame from another source than the person's live one is
+        ``other_source`` (the first source keeps the person until silent ``failover_ms``, then
+        the next one takes over: ``failovers``); an older frame than the newest is
+        ``out_of_order``, unless ``RESYNC_AFTER`` in a row say the newest was the outlier.
+        """
+        now = time.monotonic() if now is None else now
         st = self.scenes.get(scene)
         if st is None:
             return "other_scene"
         buf = st.buffers.get(person)
         if buf is None:
             return "unknown_person"
+        problem = stamp_problem(capture_ns, self.stale_ms, self.max_future_ms, wall_ns)
+        if problem is not None:
+            return problem
+        if buf.owner != source_id:
+            if buf.owner is not None and now - buf.owner_seen < self.failover_s:
+                return "other_source"
+            if buf.owner is not None:
+                log.warning("scene %s person %s: source %r silent %.1f s, %r takes over", scene, person,
+                            buf.owner, now - buf.owner_seen, source_id)
+                self.failovers += 1
+                buf.reset()
+            buf.owner = source_id
+        buf.owner_seen = now
         if capture_ns <= buf.last_capture_ns:
-            return "out_of_order"
+            buf.late += 1
+            if buf.late < RESYNC_AFTER:
+                return "out_of_order"
+            dropped = buf.drop_newer(capture_ns)
+            self.resyncs += 1
+            log.warning("scene %s person %s: %d frame(s) stamped ahead of the source's clock dropped", scene,
+                        person, dropped)
+            st.newest_ns = max(b.last_capture_ns for b in st.buffers.values())
         buf.push(joints, capture_ns, seq)
-        if capture_ns > st.newest_ns or st.pending_since is None:
-            # The grace for lagging persons runs from the arrival of the newest instant, not of
-            # an older frame: a loop delayed by a long inference must not skip the wait.
-            st.newest_ns = max(st.newest_ns, capture_ns)
-            st.pending_since = time.monotonic() if now is None else now
+        st.newest_ns = max(st.newest_ns, capture_ns)
+        if st.pending_since is None:
+            # The grace runs from the first frame after a forecast; later frames never restart it,
+            # so a steady stream of newer frames (a clock ahead, a second source) cannot stall a scene.
+            st.pending_since = now
         return None
+
+    def owner(self, scene: str, person: str) -> str | None:
+        """The source id feeding ``person`` of ``scene`` now (None before its first frame)."""
+        st = self.scenes.get(scene)
+        buf = st.buffers.get(person) if st is not None else None
+        return None if buf is None else buf.owner
 
     def set_intent(self, scene: str, text: str) -> bool:
         st = self.scenes.get(scene)
@@ -135,9 +213,13 @@ class Scheduler:
             fresh = [p for p in active if st.buffers[p].last_capture_ns > st.used_ns.get(p, 0)]
             if not fresh:
                 continue
-            lagging = any(st.buffers[p].last_capture_ns < newest for p in present)
+            # Wait a moment (from the first new frame, never restarted) for every present
+            # person's next frame, so both persons' frames of one instant go in together.
+            # (A person not forecast yet has no "next" frame: it lags while behind the newest.)
+            lagging = any(st.buffers[p].last_capture_ns <= st.used_ns[p] if p in st.used_ns
+                          else st.buffers[p].last_capture_ns < newest for p in present)
             if lagging and now - st.pending_since < self.grace_s:
-                continue  # wait a moment for the other person's frame of the same instant
+                continue
             ready.append((st, active))
         if ready and self.window_s > 0 and len(self.scenes) > 1:
             first = min(st.pending_since for st, _ in ready)  # arrival of the earliest due tick
@@ -199,7 +281,8 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
     torch.set_num_threads(cfg.threads)
     scenes = profile.select_scenes(cfg.scenes, f"services.{name}.scenes")
     forecaster = load_forecaster(cfg)  # before the session: a bad checkpoint fails fast
-    sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms)
+    sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms,
+                      cfg.max_future_ms, cfg.failover_ms)
     svc = Service(name, profile)
     svc.start()
     svc.log.info("forecasting %d scene(s) %s with %s (%d→%d frames at %g fps)", len(scenes),
@@ -210,15 +293,31 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         if frame.layout != "intergen22":
             svc.stats.count("dropped.layout")
             return
-        why = sched.add(frame.scene, frame.person, frame.joints, frame.capture_time_ns, frame.seq)
+        failovers, resyncs = sched.failovers, sched.resyncs
+        wall = time.time_ns()
+        why = sched.add(frame.scene, frame.person, frame.joints, frame.capture_time_ns, frame.seq,
+                        source_id=frame.source_id, wall_ns=wall)
+        if sched.failovers != failovers:
+            svc.stats.count("source_failovers")
+        if sched.resyncs != resyncs:
+            svc.stats.count("resyncs")
         if why is not None:
             svc.stats.count(f"dropped.{why}")
+            tag = (frame.scene, frame.person, why, frame.source_id if why == "other_source" else "")
+            if tag not in warned and len(warned) < MAX_WARNED:
+                warned.add(tag)
+                detail = (describe(why, frame.capture_time_ns, wall) if why in ("future", "stale")
+                          else f"source {frame.source_id!r} (kept: {sched.owner(frame.scene, frame.person)!r})"
+                          if why == "other_source" else why)
+                svc.log.warning("skeleton %s/%s dropped: %s (further ones counted in dropped.%s)", frame.scene,
+                                frame.person, detail, why)
 
     def on_intent(intent: Any) -> None:
         if sched.set_intent(intent.scene, intent.text):
             svc.log.info("scene %s: intent %r", intent.scene, intent.text)
 
     held = [False]
+    warned: set[tuple[str, str, str, str]] = set()
 
     def flush() -> None:
         jobs = sched.due()

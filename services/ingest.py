@@ -12,12 +12,16 @@ Sources (``services.ingest.source`` in the profile):
   paced by the camera itself.
 
 Each frame is stamped with ``capture_time_ns`` (host clock when it entered the system; for
-trackers, theirs) and a per-person ``seq``.
+trackers, theirs), a per-person ``seq`` and a ``source_id`` (``<service>@<host>/<pid>``, or the
+tracker's own), so the forecaster keeps one source per person. External frames stamped beyond
+now + ``EXTERNAL_MAX_FUTURE_MS`` or older than ``EXTERNAL_STALE_MS`` are rejected and counted.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,6 +33,7 @@ from echo_model.data.types import InteractionSequence
 from services.profile import IngestConfig, Profile, Scene
 
 log = logging.getLogger("echo.ingest")
+EXTERNAL_STALE_MS = 1000.0  # the forecaster's default stale window: older tracker frames are useless
 
 
 @dataclass
@@ -116,10 +121,12 @@ class _Publisher:
     def __init__(self, svc: Any, source: str) -> None:
         self.svc = svc
         self.source = source[:120]
+        self.source_id = f"{svc.name}@{socket.gethostname()}/{os.getpid()}"[:120]
         self.seq: dict[tuple[str, str], int] = {}
 
     def publish(self, scene: str, person: str, joints: np.ndarray, valid: np.ndarray, capture_ns: int,
-                seq: int | None = None, confidence: np.ndarray | None = None, source: str | None = None) -> None:
+                seq: int | None = None, confidence: np.ndarray | None = None, source: str | None = None,
+                source_id: str | None = None) -> None:
         from protocol import keys
         from protocol.messages import SkeletonFrame
 
@@ -129,7 +136,8 @@ class _Publisher:
             self.seq[k] = seq + 1
         frame = SkeletonFrame(scene=scene, person=person, layout="intergen22", joints=joints, capture_time_ns=capture_ns,
                               seq=seq, valid=np.asarray(valid, bool), confidence=confidence,
-                              source=self.source if source is None else source)
+                              source=self.source if source is None else source,
+                              source_id=self.source_id if source_id is None else source_id)
         self.svc.publish(keys.skeleton(self.svc.ns, scene, person), frame)
 
 
@@ -176,17 +184,27 @@ def _start_playback(svc: Any, pub: _Publisher, playback: Playback, rate_hz: floa
 def _start_external(svc: Any, pub: _Publisher, scenes: list[Scene]) -> None:
     from protocol import keys
     from protocol.errors import ProtocolError
+    from services.timecheck import describe, stamp_problem
 
     wanted = {(s.id, p) for s in scenes for p in s.persons}
-    warned: set[tuple[str, str]] = set()
+    warned: set[tuple[str, ...]] = set()
 
     def on_external(frame: Any) -> None:
         if (frame.scene, frame.person) not in wanted:
             svc.stats.count("ignored.external")
-            if (frame.scene, frame.person) not in warned:
+            if (frame.scene, frame.person) not in warned and len(warned) < 256:  # hostile names: bounded
                 warned.add((frame.scene, frame.person))
                 svc.log.warning("external skeleton for %s/%s: not a scene/person of this ingest, ignored",
                                 frame.scene, frame.person)
+            return
+        problem = stamp_problem(frame.capture_time_ns, EXTERNAL_STALE_MS)
+        if problem is not None:
+            svc.stats.count(f"rejected.external_{problem}")
+            if (frame.scene, frame.person, problem) not in warned and len(warned) < 256:
+                warned.add((frame.scene, frame.person, problem))
+                svc.log.warning("external skeleton %s/%s: %s (further ones counted in rejected.external_%s)",
+                                frame.scene, frame.person, describe(problem, frame.capture_time_ns, time.time_ns()),
+                                problem)
             return
         try:
             joints, valid = to_intergen22(frame)
@@ -196,8 +214,11 @@ def _start_external(svc: Any, pub: _Publisher, scenes: list[Scene]) -> None:
             return
         # A source's per-joint confidence does not map 1:1 onto derived joints: keep it only as-is.
         conf = frame.confidence if frame.layout == "intergen22" else None
+        # A tracker without its own id is told apart by its source text: two of them on one
+        # person must still look like two sources to the forecaster.
+        sid = frame.source_id or f"{pub.source_id}/{frame.source or 'external'}"
         pub.publish(frame.scene, frame.person, joints, valid, frame.capture_time_ns, seq=frame.seq,
-                    confidence=conf, source=frame.source or "external")
+                    confidence=conf, source=frame.source or "external", source_id=sid[:1000])
         svc.stats.latency("external_to_skeleton", (time.time_ns() - frame.capture_time_ns) / 1e6)
 
     for scene in scenes:

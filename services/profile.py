@@ -217,6 +217,8 @@ class ForecastConfig(ServiceConfig):
     stale_after_ms: Positive = 1000.0  # a person without frames this long is out of the scene
     grace_ms: NonNegative = 50.0  # how long a due scene waits for the other person's frame
     batch_window_ms: NonNegative = 3.0  # how long due scenes wait for the rest of a tick (one batch)
+    max_future_ms: NonNegative = 200.0  # clock skew allowed: frames stamped further ahead are rejected
+    failover_ms: Positive = 500.0  # a person's source silent this long: the next source takes over
 
 
 @service_kind("retarget")
@@ -232,6 +234,9 @@ class SmoothConfig(ServiceConfig):
     stale_after_ms: Positive = 300.0
     latency_ms: Num = 0.0
     limits: Mapping = field(default_factory=dict)
+    state_wait_ms: NonNegative = 1500.0  # how long a (re)started smoother waits for the robot's state
+    tracking_error_bound: Positive | Mapping = 0.3  # rad or m; a number, or {joint: bound, default: bound}
+    tracking_error_ms: NonNegative = 300.0  # over the bound this long: brake to a stop, report
 
 
 @service_kind("recorder")
@@ -241,6 +246,11 @@ class RecorderConfig(ServiceConfig):
     chunk_ms: Positive = 100.0
     compression: Str = "lz4"
     queue_size: Int = 20_000
+    max_bytes: Annotated[int, Strict(), Field(ge=1)] | None = None  # rotate to a new file past this size
+    max_duration_s: Positive | None = None  # rotate to a new file after this long
+    min_free_bytes: Annotated[int, Strict(), Field(ge=0)] = 64 << 20  # refuse to start below this free space
+    max_topics: Annotated[int, Strict(), Field(ge=1)] = 10_000  # per-topic state kept; more topics counted only
+    history_s: NonNegative = 5.0  # how far back a (re)started recorder asks publisher caches
 
 
 @service_kind("monitor")
@@ -322,11 +332,30 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _UniqueKeyLoader.construct_mapping)
 
 
-def load_profile(path: str | Path, overrides: Iterable[str] | dict[str, Any] | None = None) -> Profile:
-    """Read, override (``a.b=c``, value parsed as YAML) and validate a profile file."""
+DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
+
+
+def find_profile(path: str | Path) -> Path:
+    """A profile file, or a profile *name* (``demo``) looked up as ``deploy/<name>.yaml``
+    (in the working directory, then in this installation's deploy/)."""
     path = Path(path)
+    if path.is_file() or path.suffix or len(path.parts) != 1:
+        return path
+    for folder in (Path("deploy"), DEPLOY_DIR):
+        if (folder / f"{path}.yaml").is_file():
+            return folder / f"{path}.yaml"
+    return path
+
+
+def profile_names() -> list[str]:
+    return sorted(p.stem for p in DEPLOY_DIR.glob("*.yaml"))
+
+
+def load_profile(path: str | Path, overrides: Iterable[str] | dict[str, Any] | None = None) -> Profile:
+    """Read, override (``a.b=c``, value parsed as YAML) and validate a profile file (or name)."""
+    path = find_profile(path)
     if not path.is_file():
-        raise ProfileError(path, "<file>", "an existing YAML profile file")
+        raise ProfileError(path, "<file>", f"an existing YAML profile file or a profile name ({', '.join(profile_names())})")
     try:
         raw = yaml.load(path.read_text(), Loader=_UniqueKeyLoader) or {}
     except yaml.YAMLError as exc:

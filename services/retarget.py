@@ -5,7 +5,9 @@ The whole horizon of that person goes through the shared latent space
 sample at "now + latency". Frame k of the horizon is the pose ``(k+1)/fps`` after the newest
 observed frame, so ``start_time_ns = input_capture_time_ns + 1/fps``. When forecasts arrive
 faster than they are retargeted only the newest one is used (older ones are counted as
-``coalesced``): the robot must follow the latest prediction, not a backlog.
+``coalesced``): the robot must follow the latest prediction, not a backlog. A forecast whose
+``input_capture_time_ns`` lies beyond now + 200 ms or more than ``STALE_MS`` back is rejected
+(``dropped.future``/``dropped.stale``): its target's start time would be as wrong.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ from typing import Any
 import numpy as np
 
 from services.profile import Profile, RetargetConfig
+from services.timecheck import describe, stamp_problem
 
 log = logging.getLogger("echo.retarget")
+STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robot now
 
 
 def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
@@ -69,7 +73,18 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
     latest: list[Any] = []
     target_key = keys.robot_target(svc.ns, robot.name)
 
+    warned: set[str] = set()
+
     def on_forecast(forecast: Any) -> None:
+        wall = time.time_ns()
+        problem = stamp_problem(forecast.input_capture_time_ns, STALE_MS, now_ns=wall)
+        if problem is not None:
+            svc.stats.count(f"dropped.{problem}")
+            if problem not in warned:
+                warned.add(problem)
+                svc.log.warning("forecast of scene %s dropped: input capture %s (further ones counted in dropped.%s)",
+                                forecast.scene, describe(problem, forecast.input_capture_time_ns, wall), problem)
+            return
         if latest:
             svc.stats.count("coalesced")
             latest[0] = forecast

@@ -84,7 +84,9 @@ def test_ring_buffer_keeps_the_last_frames_in_order():
 
 
 def _feed(sched, scene, person, t, now=0.0):
-    return sched.add(scene, person, np.full((22, 3), t, np.float32), 1_000_000 * (t + 1), t, now=now)
+    # wall_ns = capture: the frame arrives as it is captured (the tests run on their own clock)
+    return sched.add(scene, person, np.full((22, 3), t, np.float32), 1_000_000 * (t + 1), t, now=now,
+                     wall_ns=1_000_000 * (t + 1))
 
 
 def test_scheduler_waits_for_history_and_both_persons():
@@ -141,7 +143,8 @@ def test_run_batches_one_call_per_person_count(tiny_forecaster):
     for t in range(f.observe_frames):
         for s in sched.scenes.values():
             for p in s.scene.persons:
-                sched.add(s.scene.id, p, rng.normal(size=(22, 3)).astype(np.float32), (t + 1) * 1000, t)
+                sched.add(s.scene.id, p, rng.normal(size=(22, 3)).astype(np.float32), (t + 1) * 1000, t,
+                          wall_ns=(t + 1) * 1000)
     jobs = sched.due()
     calls = []
     real = f.predict
@@ -183,20 +186,20 @@ def test_batch_window_gathers_a_tick_of_several_scenes():
     scenes = [Scene(f"s{i}", ["p0"]) for i in range(3)]
     sched = Scheduler(scenes, observe_frames=1, batch_window_ms=5)
     for i in range(3):  # all three scenes live
-        sched.add(f"s{i}", "p0", np.zeros((22, 3), np.float32), 1000, 0, now=0.0)
+        sched.add(f"s{i}", "p0", np.zeros((22, 3), np.float32), 1000, 0, now=0.0, wall_ns=1000)
     assert len(sched.due(now=0.0)) == 3
-    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010)
-    sched.add("s1", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010)
+    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010, wall_ns=2000)
+    sched.add("s1", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.010, wall_ns=2000)
     assert sched.due(now=0.011) == [] and sched.hold_until == pytest.approx(0.015)  # s2's frame is due soon
-    sched.add("s2", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.012)
+    sched.add("s2", "p0", np.zeros((22, 3), np.float32), 2000, 1, now=0.012, wall_ns=2000)
     assert sorted(j.scene for j in sched.due(now=0.012)) == ["s0", "s1", "s2"]  # one batch
     # a scene that stays silent costs at most the window
-    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 3000, 2, now=0.020)
+    sched.add("s0", "p0", np.zeros((22, 3), np.float32), 3000, 2, now=0.020, wall_ns=3000)
     assert sched.due(now=0.021) == []
     assert [j.scene for j in sched.due(now=0.0251)] == ["s0"]  # window from its arrival at 0.020
     # one scene alone never waits
     solo = Scheduler([Scene("s0", ["p0"])], observe_frames=1, batch_window_ms=5)
-    solo.add("s0", "p0", np.zeros((22, 3), np.float32), 1, 0, now=0.0)
+    solo.add("s0", "p0", np.zeros((22, 3), np.float32), 1, 0, now=0.0, wall_ns=1)
     assert len(solo.due(now=0.0)) == 1
 
 
