@@ -1,6 +1,6 @@
 """Checkpoints: weights plus everything needed to trust and rebuild them.
 
-A checkpoint is a ``torch.save`` dict with ``kind`` (echo | mlp | ar), ``config``, the
+A checkpoint is a ``torch.save`` dict with ``kind`` (echo | mlp | simlpe | ar), ``config``, the
 skeleton ``layout``, ``fps``, the ``data`` specs it was trained on, the ``code_version``
 (``git describe``), ``metrics`` and free ``meta`` (command, training time). Weights can be
 stored in fp16 to keep shipped files small; they are loaded back as fp32.
@@ -18,6 +18,7 @@ from torch import nn
 
 from echo_model.baselines import ARConfig, AutoregressiveBaseline, MLPBaseline, MLPConfig
 from echo_model.model import EchoConfig, EchoModel
+from echo_model.simlpe import SiMLPe, SiMLPeConfig
 
 log = logging.getLogger("echo_model.checkpoint")
 
@@ -25,10 +26,12 @@ FORMAT_VERSION = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_ECHO = WEIGHTS_DIR / "echo_default.pt"
 DEFAULT_MLP = WEIGHTS_DIR / "mlp_default.pt"
+DEFAULT_SIMLPE = WEIGHTS_DIR / "simlpe_default.pt"
 
 MODEL_KINDS: dict[str, tuple[type, type]] = {
     "echo": (EchoConfig, EchoModel),
     "mlp": (MLPConfig, MLPBaseline),
+    "simlpe": (SiMLPeConfig, SiMLPe),
     "ar": (ARConfig, AutoregressiveBaseline),
 }
 

@@ -31,6 +31,9 @@ class LossWeights:
     int: float = 1.0    # L_int: inter-person joint distance matrices
     bone: float = 0.1   # L_bone: bone lengths vs observed
     filled: float = 0.5  # weight of filled-but-unmeasured joints in real frames (L_ind, L_soc)
+    vel: float = 0.0    # L_vel: frame-to-frame velocity error of the final forecast (siMLPe's term)
+    base: float = 0.0   # L_base: the siMLPe path's own forecast (ECHO with simlpe_path)
+    l2: bool = False    # pose terms as mean per-joint L2 distance (siMLPe / the JPE metric) instead of MSE
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -41,13 +44,34 @@ def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     return (values * mask).sum() / mask.sum().clamp_min(1.0)
 
 
-def pose_mse(pred: Tensor, true: Tensor, valid: Tensor, filled: float = 0.0) -> Tensor:
-    """Weighted mean of the per-joint squared L2 error. pred/true (..., J, 3), valid (..., J).
+def pose_mse(pred: Tensor, true: Tensor, valid: Tensor, filled: float = 0.0, l2: bool = False) -> Tensor:
+    """Weighted mean of the per-joint squared L2 error (``l2``: the L2 distance itself).
 
-    Valid joints weigh 1; invalid joints of frames with any valid joint weigh ``filled``.
+    pred/true (..., J, 3), valid (..., J). Valid joints weigh 1; invalid joints of frames with
+    any valid joint weigh ``filled``.
     """
     weight = joint_weights(valid, filled)
-    return (pred - true).pow(2).sum(-1).mul(weight).sum() / weight.sum().clamp_min(1e-8)
+    err = (pred - true).pow(2).sum(-1)
+    if l2:
+        err = (err + 1e-8).sqrt()
+    return err.mul(weight).sum() / weight.sum().clamp_min(1e-8)
+
+
+def velocity_loss(pred: Tensor, fut: Tensor, fut_valid: Tensor, obs: Tensor, obs_valid: Tensor,
+                  filled: float = 0.0, l2: bool = False) -> Tensor:
+    """Error of frame-to-frame displacements, the step from the last observed pose included.
+
+    pred/fut (B, P, H, J, 3). A step counts where the joint is valid at both ends (the
+    ``filled`` weight applies as in :func:`pose_mse`, taking the smaller weight of the two).
+    """
+    seq_p = torch.cat([obs[:, :, -1:], pred], dim=2)
+    seq_t = torch.cat([obs[:, :, -1:], fut], dim=2)
+    w = joint_weights(torch.cat([obs_valid[:, :, -1:], fut_valid], dim=2), filled)
+    w = torch.minimum(w[:, :, 1:], w[:, :, :-1])
+    err = ((seq_p[:, :, 1:] - seq_p[:, :, :-1]) - (seq_t[:, :, 1:] - seq_t[:, :, :-1])).pow(2).sum(-1)
+    if l2:
+        err = (err + 1e-8).sqrt()
+    return err.mul(w).sum() / w.sum().clamp_min(1e-8)
 
 
 def joint_weights(valid: Tensor, filled: float) -> Tensor:
@@ -113,10 +137,15 @@ def echo_loss(
     terms: dict[str, Tensor] = {}
     # No refinement ran (one person, or a single-person baseline): one forecast, scored once.
     social = pred.shape[1] == 2 and pred is not ind
+    l2 = weights.l2
     if weights.ind > 0 and (social or weights.soc == 0):
-        terms["ind"] = pose_mse(ind, fut, fut_valid, weights.filled)
+        terms["ind"] = pose_mse(ind, fut, fut_valid, weights.filled, l2)
     if weights.soc > 0 and (social or "ind" not in terms):
-        terms["soc"] = pose_mse(pred, fut, fut_valid, weights.filled)
+        terms["soc"] = pose_mse(pred, fut, fut_valid, weights.filled, l2)
+    if weights.vel > 0:
+        terms["vel"] = velocity_loss(pred, fut, fut_valid, obs, obs_valid, weights.filled, l2)
+    if weights.base > 0 and "base" in out:
+        terms["base"] = pose_mse(out["base"], fut, fut_valid, weights.filled, l2)
     if weights.int > 0 and pred.shape[1] == 2:
         terms["int"] = interaction_loss(pred, fut, fut_valid)
     if weights.bone > 0:
@@ -124,5 +153,5 @@ def echo_loss(
     if not terms:
         raise ValueError("echo_loss: every loss weight is zero")
     w = weights.to_dict()
-    total = sum(w[k] * v for k, v in terms.items())
+    total = sum(float(w[k]) * v for k, v in terms.items())
     return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -50,6 +50,10 @@ class EchoConfig:
     use_l_ind: bool = True           # False = "no L_ind" (read by the trainer's loss)
     person_frame: bool = True        # work in person 0's frame (invariance to the scene pose)
     center_persons: bool = True      # encode each person's poses about its own last pelvis (+ a root token term)
+    # Per-person siMLPe path (not in the paper): a siMLPe network forecasts each person alone,
+    # that forecast pads the window the transformer sees and is what the decoder corrects.
+    simlpe_path: bool = False
+    simlpe_blocks: int = 48
 
     @property
     def window(self) -> int:
@@ -250,6 +254,10 @@ class EchoModel(nn.Module):
         self.refine_0 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
         self.refine_1 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
         self.out_norm = nn.LayerNorm(d)
+        if c.simlpe_path:
+            from echo_model.simlpe import SiMLPeCore
+
+            self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
 
     def forward(
         self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None, need_ind: bool = True
@@ -267,7 +275,17 @@ class EchoModel(nn.Module):
         else:
             x = obs
         last = x[:, :, -1:]  # (B, P, 1, J, 3)
-        padded = torch.cat([x, last.expand(-1, -1, c.horizon, -1, -1)], dim=2)  # (B, P, T, J, 3)
+        base = None
+        if c.simlpe_path:
+            from echo_model.simlpe import residual_forecast
+
+            base = residual_forecast(self.simlpe, obs)  # (B, P, H, J, 3) world, each person alone
+            if c.person_frame:
+                base = to_frame(base, origin, rot)
+            ref = base
+        else:
+            ref = last.expand(-1, -1, c.horizon, -1, -1)
+        padded = torch.cat([x, ref], dim=2)  # (B, P, T, J, 3)
         extra = self.person_emb[:p, None]
         if c.center_persons:
             # Both persons' poses look alike to the encoder; where each stands (in person 0's
@@ -288,7 +306,7 @@ class EchoModel(nn.Module):
             for block in self.temporal:
                 h = block(h)
         h = h.reshape(b, p, c.window, -1)
-        ind = self._decode(h, last) if (need_ind or p == 1) else None
+        ind = self._decode(h, ref) if (need_ind or p == 1) else None
         if p == 1:
             pred = ind
         else:
@@ -296,15 +314,19 @@ class EchoModel(nn.Module):
             for blk0, blk1 in zip(self.refine_0, self.refine_1):
                 h0 = blk0(h0, h1)  # person 0 queries person 1
                 h1 = blk1(h1, h0)  # person 1 queries the refined person 0
-            pred = self._decode(torch.stack([h0, h1], dim=1), last)
+            pred = self._decode(torch.stack([h0, h1], dim=1), ref)
         if c.person_frame:
             pred = from_frame(pred, origin, rot)
             ind = pred if p == 1 else (from_frame(ind, origin, rot) if ind is not None else None)
+            if base is not None and need_ind:
+                base = from_frame(base, origin, rot)
         elif p == 1:
             ind = pred
         out = {"pred": pred}
         if ind is not None:
             out["ind"] = ind
+        if base is not None and need_ind:
+            out["base"] = base  # the siMLPe path's own forecast (its auxiliary loss)
         return out
 
     def _text_token(self, b: int, p: int, text_emb: Tensor | None, has_text: Tensor | None, like: Tensor) -> Tensor:
@@ -316,14 +338,15 @@ class EchoModel(nn.Module):
             token = torch.where(mask[:, None], self.text_proj(text_emb), token)
         return token.repeat_interleave(p, dim=0)[:, None]  # (B*P, 1, D)
 
-    def _decode(self, h: Tensor, last: Tensor) -> Tensor:
+    def _decode(self, h: Tensor, ref: Tensor) -> Tensor:
+        """Decoded poses plus ``ref`` (B, P, H, J, 3): the last pose repeated, or the siMLPe path's forecast."""
         if self.config.use_dct:  # every coefficient shapes every frame: decode all, then IDCT
             out = self.decoder(self.out_norm(h))  # (B, P, T, J, 3)
             out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)[:, :, self.config.observe:]
         else:  # the decoder is per frame: decode only the future frames
             out = self.decoder(self.out_norm(h[:, :, self.config.observe:]))
         if self.config.residual_last_pose:
-            out = out + last
+            out = out + ref
         return out
 
 

@@ -93,3 +93,46 @@ class TextEncoder:
         emb = torch.stack([self._cache[k] if k is not None else zero for k in keys]) if keys else torch.zeros(0, TEXT_DIM)
         has = torch.tensor([k is not None for k in keys], dtype=torch.bool, device=self.device)
         return emb, has
+
+
+# Paraphrases of the SBU class sentences (echo_model.data.sbu.CLASSES), keyed by label. Training
+# draws a window's text from its class sentence and TRAIN_PARAPHRASES, so the intent token learns
+# what a sentence means rather than one string per class. HELDOUT_PARAPHRASES are never used in
+# training: `echo-hri eval --intent heldout:N` scores them (written once, not tuned).
+TRAIN_PARAPHRASES: dict[str, tuple[str, ...]] = {
+    "approaching": ("two people walk towards each other", "the two come closer together",
+                    "one person walks up to the other", "they move toward one another"),
+    "departing": ("two people move apart", "the two leave each other",
+                  "one person walks away from the other", "they step back from one another"),
+    "kicking": ("one person kicks the other person", "a person kicks at the other one",
+                "someone kicks their partner", "one of them kicks the other with a leg"),
+    "pushing": ("one person shoves the other", "a person pushes the other one away",
+                "someone pushes their partner", "one of them pushes the other with both hands"),
+    "shaking_hands": ("two people shake each other's hand", "the two greet with a handshake",
+                      "they shake hands", "a handshake between two people"),
+    "hugging": ("two people embrace", "the two give each other a hug",
+                "they hug each other", "one person hugs the other"),
+    "exchanging": ("two people pass an object between them", "one person gives something to the other",
+                   "they hand over an item", "an object is exchanged between the two"),
+    "punching": ("one person hits the other with a fist", "a person punches the other one",
+                 "someone throws a punch at their partner", "one of them strikes the other"),
+}
+
+HELDOUT_PARAPHRASES: dict[str, tuple[str, ...]] = {
+    "approaching": ("the pair draw near to each other", "both people close the distance between them",
+                    "the two persons come together"),
+    "departing": ("the pair separate", "both people walk off in opposite directions",
+                  "the two persons go their own ways"),
+    "kicking": ("a foot strikes the other person", "one of the pair lands a kick",
+                "the first person kicks out at the second"),
+    "pushing": ("one of the pair pushes against the other", "a shove sends the other person back",
+                "the first person pushes the second"),
+    "shaking_hands": ("the pair clasp hands in greeting", "both people reach out and shake",
+                      "the two persons exchange a handshake"),
+    "hugging": ("the pair wrap their arms around each other", "both people hold each other close",
+                "the two persons embrace warmly"),
+    "exchanging": ("one of the pair hands an item over", "something is passed from one person to the other",
+                   "the two persons trade an object"),
+    "punching": ("one of the pair throws a fist", "a punch lands on the other person",
+                 "the first person punches the second"),
+}

@@ -14,6 +14,7 @@ to rotations about Y by construction, so the rotation augmentation only matters 
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import shlex
@@ -67,7 +68,12 @@ class TrainConfig:
     min_future: int = 5              # partial windows need this many real future frames
     augment: bool = True
     text_dropout: float = 0.2        # train the "no intent" token too (live scenes often have none)
-    loss: LossWeights = field(default_factory=LossWeights)
+    paraphrases: bool = True         # a class's text is drawn from its training paraphrases (text.TRAIN_PARAPHRASES)
+    speed: float = 0.0               # speed augmentation: resample windows by a factor in [1-speed, 1+speed] (half of them)
+    root_shift: float = 0.0          # std (m) of a random floor-plane shift of each person (the dyad's spacing varies)
+    ema: float = 0.0                 # exponential moving average of the weights (0 = off); val and checkpoint use it
+    simlpe_lr_scale: float = 0.3     # ECHO's siMLPe path learns at this share of lr (the 48/12-block stack diverges at 1e-3)
+    loss: LossWeights | None = None  # None: default_loss(model)
     model_config: dict = field(default_factory=dict)  # overrides of EchoConfig / MLPConfig
     val_data: list[str] = field(default_factory=list)
     init: str | None = None          # fine-tune from this checkpoint's weights
@@ -80,6 +86,13 @@ class TrainConfig:
     command: str = ""
 
 
+def default_loss(model: str) -> LossWeights:
+    """The loss a model kind trains with by default (siMLPe: the paper's L2 + velocity)."""
+    if model == "simlpe":
+        return LossWeights(int=0.0, bone=0.0, vel=1.0, l2=True)
+    return LossWeights()
+
+
 @dataclass
 class Batches:
     """Training windows as tensors plus text-embedding indices (text embedded once)."""
@@ -90,6 +103,7 @@ class Batches:
     fut_valid: Tensor
     text_idx: Tensor          # (N,) index into text_table, -1 = no intent
     text_table: Tensor        # (U, 384)
+    text_alts: Tensor | None = None  # (N, K) alternative texts per window (paraphrases), column 0 = text_idx
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -125,13 +139,23 @@ def _check_windows(parts, model_cfg) -> None:
             raise ValueError("no training windows")
 
 
-def to_batches(parts, text_encoder) -> Batches:
+def to_batches(parts, text_encoder, paraphrases: bool = False) -> Batches:
+    """Stack windows; with ``paraphrases`` a window of a known class may use any of its training paraphrases."""
+    from echo_model.text import TRAIN_PARAPHRASES, normalise
+
     obs = np.concatenate([w.obs for w in parts])
-    texts = [t for w in parts for t in w.texts]
-    keys = sorted({t.strip() for t in texts if t and t.strip()})
+    texts = [normalise(t) for w in parts for t in w.texts]
+    labels = [lab for w in parts for lab in w.labels]
+    alts = [([t, *TRAIN_PARAPHRASES.get(lab, ())] if (t and paraphrases) else [t]) for t, lab in zip(texts, labels)]
+    keys = sorted({normalise(a) for row in alts for a in row if a})
+    if keys:
+        text_encoder.prefetch(keys)
     table = torch.stack([text_encoder.embed(k) for k in keys]) if keys else torch.zeros(0, 384)
     pos = {k: i for i, k in enumerate(keys)}
-    idx = torch.tensor([pos.get(t.strip(), -1) if t else -1 for t in texts], dtype=torch.long)
+    width = max(len(r) for r in alts) if alts else 1
+    alt_idx = torch.tensor([[pos.get(normalise(r[j % len(r)]) or "", -1) for j in range(width)] for r in alts],
+                           dtype=torch.long).reshape(len(alts), width)
+    idx = alt_idx[:, 0].clone()
     return Batches(
         obs=torch.from_numpy(obs),
         obs_valid=torch.from_numpy(np.concatenate([w.obs_valid for w in parts])),
@@ -139,12 +163,47 @@ def to_batches(parts, text_encoder) -> Batches:
         fut_valid=torch.from_numpy(np.concatenate([w.fut_valid for w in parts])),
         text_idx=idx,
         text_table=table,
+        text_alts=alt_idx if width > 1 else None,
     )
 
 
-def augment(obs: Tensor, obs_valid: Tensor, fut: Tensor, fut_valid: Tensor, gen: torch.Generator):
-    """Random rotation about Y, mirror (x -> -x with left/right swapped), person swap."""
+def speed_resample(obs: Tensor, obs_valid: Tensor, fut: Tensor, fut_valid: Tensor, factor: Tensor):
+    """Play each window ``factor`` (B,) times as fast by linear interpolation in time.
+
+    Frame k of the new window is the old window at time k * factor (from its first frame);
+    frames past the end of the old window, or between invalid frames, become invalid.
+    """
+    b, p, to = obs.shape[:3]
+    seq = torch.cat([obs, fut], dim=2).transpose(1, 2)  # (B, T, P, J, 3)
+    val = torch.cat([obs_valid, fut_valid], dim=2).transpose(1, 2)  # (B, T, P, J)
+    t_len = seq.shape[1]
+    t = torch.arange(t_len, dtype=seq.dtype)[None] * factor[:, None]  # (B, T)
+    inside = t <= t_len - 1
+    t = t.clamp(max=t_len - 1)
+    i0 = t.floor().long()
+    i1 = (i0 + 1).clamp(max=t_len - 1)
+    a = (t - i0.to(t.dtype)).view(b, t_len, 1, 1, 1)
+    bi = torch.arange(b)[:, None]
+    new = (1 - a) * seq[bi, i0] + a * seq[bi, i1]
+    new_v = val[bi, i0] & val[bi, i1] & inside[:, :, None, None]
+    new, new_v = new.transpose(1, 2), new_v.transpose(1, 2)
+    return new[:, :, :to], new_v[:, :, :to], new[:, :, to:], new_v[:, :, to:]
+
+
+def augment(obs: Tensor, obs_valid: Tensor, fut: Tensor, fut_valid: Tensor, gen: torch.Generator,
+            speed: float = 0.0, root_shift: float = 0.0):
+    """Random rotation about Y, mirror (x -> -x with left/right swapped), person swap; optionally
+    speed resampling (half of the windows, factor in [1 - speed, 1 + speed]) and a random
+    floor-plane shift of each person (std ``root_shift`` m)."""
     b = obs.shape[0]
+    if speed > 0:
+        factor = 1.0 + (torch.rand(b, generator=gen) * 2 - 1) * speed
+        factor = torch.where(torch.rand(b, generator=gen) < 0.5, factor, torch.ones_like(factor))
+        obs, obs_valid, fut, fut_valid = speed_resample(obs, obs_valid, fut, fut_valid, factor)
+    if root_shift > 0:
+        shift = torch.randn(b, obs.shape[1], 1, 1, 3, generator=gen) * root_shift
+        shift[..., 1] = 0.0
+        obs, fut = obs + shift, fut + shift
     angle = torch.rand(b, generator=gen) * 2 * math.pi
     c, s = torch.cos(angle), torch.sin(angle)
     zero, one = torch.zeros_like(c), torch.ones_like(c)
@@ -179,6 +238,9 @@ def lr_lambda(warmup: int, decay: float):
 
 def _texts_for(batch_idx: Tensor, data: Batches, drop: float, gen: torch.Generator | None):
     idx = data.text_idx[batch_idx]
+    if data.text_alts is not None and gen is not None:  # training: any paraphrase of the class
+        col = torch.randint(0, data.text_alts.shape[1], (len(batch_idx),), generator=gen)
+        idx = data.text_alts[batch_idx, col]
     if drop > 0 and gen is not None:
         idx = torch.where(torch.rand(idx.shape, generator=gen) < drop, torch.full_like(idx, -1), idx)
     has = idx >= 0
@@ -205,7 +267,7 @@ def masked_jpe_mm(model, data: Batches, device: str, batch_size: int = 256) -> f
 
 
 def _loss_weights(cfg: TrainConfig, model_cfg) -> LossWeights:
-    w = cfg.loss
+    w = cfg.loss if cfg.loss is not None else default_loss(cfg.model)
     if not getattr(model_cfg, "use_l_ind", True):
         w = replace(w, ind=0.0)
     return w
@@ -243,7 +305,7 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
     text_encoder = text_encoder or TextEncoder()
     parts = windows if windows is not None else load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
     _check_windows(parts, model_cfg)
-    data = to_batches(parts, text_encoder)
+    data = to_batches(parts, text_encoder, paraphrases=cfg.paraphrases)
     val = None
     if val_windows is not None or cfg.val_data:
         vparts = val_windows if val_windows is not None else load_windows(cfg.val_data, model_cfg.observe, model_cfg.horizon, 1, 1)
@@ -251,7 +313,8 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         val = to_batches(vparts, text_encoder)
     weights = _loss_weights(cfg, model_cfg)
 
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    ema = copy.deepcopy(model).eval() if cfg.ema > 0 else None
+    opt = torch.optim.AdamW(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg.warmup_epochs, cfg.decay))
     start_epoch, history, elapsed_before = 0, [], 0.0
     if cfg.resume:
@@ -264,6 +327,8 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        if ema is not None:
+            ema.load_state_dict(state["ema"])
         start_epoch, history = int(state["epoch"]), list(prev.metrics.get("history", []))
         elapsed_before = float(prev.meta.get("train_time_s", 0.0))
         log.info("resuming %s at epoch %d", out, start_epoch)
@@ -283,7 +348,7 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
             idx = perm[start:start + cfg.batch_size]
             obs, obs_v, fut, fut_v = data.obs[idx], data.obs_valid[idx], data.fut[idx], data.fut_valid[idx]
             if cfg.augment:
-                obs, obs_v, fut, fut_v = augment(obs, obs_v, fut, fut_v, gen)
+                obs, obs_v, fut, fut_v = augment(obs, obs_v, fut, fut_v, gen, cfg.speed, cfg.root_shift)
             emb, has = _texts_for(idx, data, cfg.text_dropout, gen)
             dev = cfg.device
             out_t = model(obs.to(dev), emb.to(dev), has.to(dev))
@@ -293,6 +358,8 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
             if cfg.grad_clip:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
+            if ema is not None:
+                _ema_update(ema, model, cfg.ema)
             steps += 1
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
             for k, v in terms.items():
@@ -300,15 +367,19 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
             bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
         sched.step()
         row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], **{k: v / max(steps, 1) for k, v in sums.items()}}
+        kept = ema if ema is not None else model  # what is validated and saved
         if val is not None:
-            row["val_jpe_mm"] = masked_jpe_mm(model, val, cfg.device)
+            row["val_jpe_mm"] = masked_jpe_mm(kept, val, cfg.device)
         history.append(row)
         elapsed = elapsed_before + time.perf_counter() - t0
         log.info("epoch %d/%d loss %.5f%s (%.0f s)", epoch + 1, cfg.epochs, row["loss"],
                  f" val JPE {row['val_jpe_mm']:.1f} mm" if "val_jpe_mm" in row else "", elapsed)
-        _save(cfg, model, model_cfg, history, elapsed)
-        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
-                    "torch_rng": torch.get_rng_state(), "epoch": epoch + 1}, state_path)
+        _save(cfg, kept, model_cfg, history, elapsed)
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                 "generator": gen.get_state(), "torch_rng": torch.get_rng_state(), "epoch": epoch + 1}
+        if ema is not None:
+            state["ema"] = ema.state_dict()
+        torch.save(state, state_path)
         if cfg.max_minutes is not None and elapsed > 60 * cfg.max_minutes:
             log.warning("stopping after epoch %d: %.1f min > max_minutes=%g", epoch + 1, elapsed / 60, cfg.max_minutes)
             break
@@ -322,11 +393,29 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
             "completed": completed, "out": str(out)}
 
 
+def _param_groups(model, cfg: TrainConfig) -> list[dict]:
+    """One group, or two for ECHO with a siMLPe path (that path at ``simlpe_lr_scale`` x lr)."""
+    path = [p for n, p in model.named_parameters() if n.startswith("simlpe.")]
+    rest = [p for n, p in model.named_parameters() if not n.startswith("simlpe.")]
+    if not path or cfg.simlpe_lr_scale == 1.0:
+        return [{"params": list(model.parameters())}]
+    return [{"params": rest}, {"params": path, "lr": cfg.lr * cfg.simlpe_lr_scale}]
+
+
+@torch.no_grad()
+def _ema_update(ema, model, decay: float) -> None:
+    for e, p in zip(ema.parameters(), model.parameters()):
+        e.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+    for e, b in zip(ema.buffers(), model.buffers()):
+        e.copy_(b)
+
+
 def _save(cfg: TrainConfig, model, model_cfg, history: list[dict], elapsed: float) -> None:
     meta = {
         "train_time_s": round(elapsed, 1),
         "command": cfg.command or " ".join(shlex.quote(a) for a in sys.argv),
-        "train_config": {k: v for k, v in asdict(cfg).items() if k not in ("command",)},
+        "train_config": {**{k: v for k, v in asdict(cfg).items() if k not in ("command",)},
+                         "loss": asdict(_loss_weights(cfg, model_cfg))},
         "torch": str(torch.__version__),
         "threads": torch.get_num_threads(),
     }
@@ -340,4 +429,4 @@ def _save(cfg: TrainConfig, model, model_cfg, history: list[dict], elapsed: floa
     ckpt_io.save(cfg.out, ckpt, half=cfg.half)
 
 
-__all__ = ["TrainConfig", "train", "augment", "lr_lambda", "masked_jpe_mm"]
+__all__ = ["TrainConfig", "train", "augment", "default_loss", "lr_lambda", "masked_jpe_mm", "speed_resample"]

@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
         out: str = typer.Option(..., "--out", help="Checkpoint to write (a .resume sidecar is kept while running)."),
         epochs: int = typer.Option(30, "--epochs", min=1),
         device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-        model: str = typer.Option("echo", "--model", help="echo | mlp | ar"),
+        model: str = typer.Option("echo", "--model", help="echo | simlpe | mlp | ar"),
         seed: int = typer.Option(0, "--seed"),
         resume: bool = typer.Option(False, "--resume", help="Continue the run that wrote --out."),
         init: Optional[str] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
@@ -68,25 +68,33 @@ def register(app: typer.Typer) -> None:
         threads: Optional[int] = typer.Option(None, "--threads", help="torch.set_num_threads."),
         max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop after the epoch crossing this."),
         keep_state: bool = typer.Option(False, "--keep-state", help="Keep the .resume sidecar after completion."),
+        text_dropout: float = typer.Option(0.2, "--text-dropout", help="Share of windows trained without intent."),
+        speed: float = typer.Option(0.0, "--speed", help="Speed augmentation: factor in [1-S, 1+S] (half the windows)."),
+        root_shift: float = typer.Option(0.0, "--root-shift", help="Std (m) of a random floor shift per person."),
+        ema: float = typer.Option(0.0, "--ema", help="EMA decay of the weights per step (0 = off)."),
+        weight_decay: float = typer.Option(1e-2, "--weight-decay"),
+        no_paraphrases: bool = typer.Option(False, "--no-paraphrases", help="Train on the class sentences only."),
     ) -> None:
         """Train ECHO (or the mlp/ar baseline) on data specs; writes a checkpoint each epoch."""
-        from echo_model.losses import LossWeights
-        from echo_model.train import TrainConfig, train as run_train
+        from dataclasses import replace
+
+        from echo_model.train import TrainConfig, default_loss, train as run_train
 
         specs = [s.strip() for s in data.split(";") if s.strip()]
         if not specs:
             raise typer.BadParameter("--data: empty")
         try:
-            loss_weights = LossWeights(**_parse_kv(loss, "--loss"))
+            loss_weights = replace(default_loss(model), **_parse_kv(loss, "--loss")) if loss else None
         except TypeError as exc:
-            raise typer.BadParameter(f"--loss: {exc}; known: ind, soc, int, bone") from None
+            raise typer.BadParameter(f"--loss: {exc}; known: ind, soc, int, bone, vel, base, l2, filled") from None
         cfg = TrainConfig(
             data=specs, out=out, model=model, epochs=epochs, batch_size=batch_size, lr=lr, decay=decay,
             warmup_epochs=warmup, seed=seed, device=device, stride=stride, augment=not no_augment,
             loss=loss_weights, model_config=_parse_kv(set_, "--set"),
             val_data=[s.strip() for s in val.split(";") if s.strip()] if val else [], init=init, resume=resume,
             half=half, keep_state=keep_state, threads=threads, max_minutes=max_minutes,
-            command=_command_line(ctx, "train"),
+            text_dropout=text_dropout, speed=speed, root_shift=root_shift, ema=ema, weight_decay=weight_decay,
+            paraphrases=not no_paraphrases, command=_command_line(ctx, "train"),
         )
         try:
             summary = run_train(cfg)
