@@ -70,7 +70,9 @@ _mount()
 # Errors that mean "this input is wrong" (they name the file/spec/key and the problem): the CLI
 # prints them as one line and exits 2 instead of a traceback; --verbose keeps the traceback.
 USER_ERRORS = (
-    ("services.profile", "ProfileError"),
+    ("services.profile", "ProfileError"),  # and services.preflight.PreflightError
+    ("services.launch", "LaunchError"),
+    ("services.runtime", "ZenohConnectError"),
     ("echo_model.data.spec", "SpecError"),
     ("echo_model.checkpoint", "CheckpointError"),
     ("echo_model.retarget.checkpoint", "CheckpointError"),
@@ -101,5 +103,5 @@ def main() -> None:
         # KeyError's own str() is the quoted key; subclasses with a message define __str__.
         plain_key_error = isinstance(exc, KeyError) and type(exc).__str__ is KeyError.__str__
         text = exc.args[0] if plain_key_error and exc.args else str(exc)
-        typer.echo(f"error: {text}", err=True)
+        typer.echo("\n".join(f"error: {line}" for line in str(text).splitlines() or [""]), err=True)
         sys.exit(2)

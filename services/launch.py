@@ -4,9 +4,13 @@
   then the services in profile order;
 * each child is ``echo-hri run <name> --profile P [--set ...]`` in its own process group, its
   output prefixed with ``[name]`` on our stdout;
+* before anything is spawned, ``services.preflight`` checks what this host starts (robot and
+  URDF, device, listen ports, sources, secrets, checkpoints) and refuses with every problem;
 * a child that crashes (non-zero exit or a signal) is restarted after a backoff (``0.2 s``,
   doubling to ``5 s``; back to 0.2 s once it has stayed up ``10 s``); one that exits 0 by itself
-  (a finished source) is left finished;
+  (a finished source) is left finished; one that dies within ``FAST_EXIT_S`` of starting
+  ``CRASH_LOOP_N`` times in a row stops the launch (``LaunchError`` naming it and its last error
+  line): it will not get better by restarting;
 * health comes from the liveliness tokens ``echo/<ns>/health/<service>``: changes are logged and
   ``Launcher.health()`` says which services are alive now;
 * SIGINT/SIGTERM or ``duration_s`` → SIGTERM to every child (router last), SIGKILL after a grace.
@@ -24,6 +28,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
@@ -37,6 +42,13 @@ BACKOFF_MAX_S = 5.0
 STABLE_AFTER_S = 10.0
 STOP_GRACE_S = 8.0
 HEALTHY_WAIT_S = 60.0
+FAST_EXIT_S = 5.0  # a child dying this soon after start has a problem a restart will not fix...
+CRASH_LOOP_N = 3  # ...once it happened this many times in a row
+ROUTER_WAIT_S = 30.0  # how long a host without the router waits for the router's endpoint
+
+
+class LaunchError(RuntimeError):
+    """The launch cannot go on (a service crash-loops, the router is unreachable); one line."""
 
 
 @dataclass
@@ -52,6 +64,16 @@ class Child:
     exits: list[int] = field(default_factory=list)
     finished: bool = False  # exited 0 on its own: not restarted
     reader: threading.Thread | None = None
+    fast_exits: int = 0  # consecutive exits within FAST_EXIT_S of starting
+    tail: deque = field(default_factory=lambda: deque(maxlen=40))  # its last output lines
+
+    def last_error(self) -> str:
+        """The line that most likely says why it died: the last ``error:``/``...Error:`` line."""
+        lines = [line.strip() for line in self.tail if line.strip()]
+        for line in reversed(lines):
+            if line.startswith("error:") or ("Error" in line.split(":")[0] and ":" in line):
+                return line
+        return lines[-1] if lines else "(no output)"
 
 
 def child_command(name: str, profile_path: Path, overrides: list[str]) -> list[str]:
@@ -61,13 +83,15 @@ def child_command(name: str, profile_path: Path, overrides: list[str]) -> list[s
     return cmd
 
 
-def _wait_tcp(endpoint: str, timeout_s: float) -> bool:
-    """True once ``tcp/host:port`` accepts a connection (the router is listening)."""
-    if not endpoint.startswith("tcp/"):
+def _wait_tcp(endpoint: str, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> bool:
+    """True once ``tcp/host:port`` (or tls/) accepts a connection (the router is listening);
+    False after ``timeout_s`` or as soon as ``alive()`` says the process that should listen died."""
+    proto, _, addr = endpoint.partition("/")
+    if proto not in ("tcp", "tls"):
         return True
-    host, _, port = endpoint[4:].rpartition(":")
+    host, _, port = addr.split("#")[0].rpartition(":")
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and alive():
         try:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
                 return True
@@ -79,9 +103,9 @@ def _wait_tcp(endpoint: str, timeout_s: float) -> bool:
 class Launcher:
     def __init__(self, profile_path: str | Path, overrides: list[str] | None = None, host: str | None = None,
                  out: TextIO | None = None, extra_overrides: dict[str, list[str]] | None = None) -> None:
-        self.profile_path = Path(profile_path)
         self.overrides = list(overrides or [])
-        self.profile: Profile = load_profile(self.profile_path, self.overrides)
+        self.profile: Profile = load_profile(profile_path, self.overrides)
+        self.profile_path = self.profile.path  # a profile name (`demo`) resolved to deploy/demo.yaml
         self.out = out or sys.stdout
         self._out_lock = threading.Lock()
         names = self.profile.services_for_host(host)
@@ -95,6 +119,7 @@ class Launcher:
         self._health_lock = threading.Lock()
         self._session: Any = None
         self._live_sub: Any = None
+        self.failure: str | None = None  # why the launch stopped on its own (crash loop, no router)
         self.on_health: list[Callable[[str, bool], None]] = []
         self.on_session: list[Callable[[Any], None]] = []  # called with the launcher's zenoh session
 
@@ -117,17 +142,34 @@ class Launcher:
         assert proc.stdout is not None
         for raw in proc.stdout:
             line = raw.decode(errors="replace").rstrip("\n")
+            child.tail.append(line)
             with self._out_lock:
                 self.out.write(f"[{child.name:<{width}}] {line}\n")
                 self.out.flush()
 
+    def preflight(self) -> None:
+        """Every reason this host's services cannot start, raised together (PreflightError)."""
+        from services.preflight import preflight
+
+        preflight(self.profile, [c.name for c in self.children])
+
     def start(self) -> None:
         # The router first, then our own health session: in client mode that session can only
         # open once a router listens (on a hub host, the one we are about to start).
-        for child in (c for c in self.children if c.kind == "router"):
+        router = self.profile.zenoh.router
+        routers = [c for c in self.children if c.kind == "router"]
+        for child in routers:
             self._spawn(child)
-            if self.profile.zenoh.router and not _wait_tcp(self.profile.zenoh.router, 15.0):
-                log.warning("router endpoint %s not accepting connections yet", self.profile.zenoh.router)
+            if router and not _wait_tcp(router, 15.0, alive=lambda: child.proc.poll() is None):
+                if child.reader is not None:
+                    child.reader.join(2.0)  # its last lines say why
+                raise LaunchError(f"router: {router} is not accepting connections: the router process "
+                                  f"{'exited: ' + child.last_error() if child.proc.poll() is not None else 'did not listen in 15 s'}")
+        if router and not routers:
+            log.info("waiting for the router at %s", router)
+            if not _wait_tcp(router, ROUTER_WAIT_S):
+                raise LaunchError(f"zenoh.router: nothing accepts connections on {router} after {ROUTER_WAIT_S:.0f} s: "
+                                  f"the router is not started (launch the host that runs it) or a firewall blocks it")
         self._open_health()
         for child in (c for c in self.children if c.kind != "router"):
             self._spawn(child)
@@ -144,6 +186,13 @@ class Launcher:
                 if code == 0:  # stopped by itself (e.g. a source with loop: false): done, not a crash
                     child.finished = True
                     log.info("%s finished (exit 0 after %.1f s); not restarting", child.name, now - child.started_at)
+                    continue
+                child.fast_exits = child.fast_exits + 1 if now - child.started_at < FAST_EXIT_S else 0
+                if child.fast_exits >= CRASH_LOOP_N and not self._stop.is_set():
+                    self.failure = (f"{child.name} exited {child.fast_exits} times in a row within {FAST_EXIT_S:.0f} s "
+                                    f"of starting (exit {code}); last error: {child.last_error()}")
+                    log.error("%s: stopping the launch", self.failure)
+                    self._stop.set()
                     continue
                 if now - child.started_at >= STABLE_AFTER_S:
                     child.backoff_s = BACKOFF_START_S
@@ -165,6 +214,9 @@ class Launcher:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda s, f: self._on_signal(s))
+        if duration_s is not None and not duration_s > 0:
+            raise LaunchError(f"--duration: a positive number of seconds, got {duration_s}")
+        self.preflight()
         started = time.monotonic()
         deadline = None if duration_s is None or from_healthy else started + duration_s
         try:
@@ -190,6 +242,8 @@ class Launcher:
             self.shutdown()
             for sig, h in old.items():
                 signal.signal(sig, h)
+        if self.failure:
+            raise LaunchError(self.failure)
 
     def _on_signal(self, signum: int) -> None:
         log.info("signal %s: stopping all services", signal.Signals(signum).name)
@@ -266,13 +320,6 @@ class Launcher:
     @property
     def session(self) -> Any:
         return self._session
-
-
-def launch(profile_path: str | Path, overrides: list[str] | None = None, duration_s: float | None = None,
-           host: str | None = None) -> Launcher:
-    launcher = Launcher(profile_path, overrides, host)
-    launcher.run(duration_s)
-    return launcher
 
 
 # ----------------------------------------------------------------------------- demo summary

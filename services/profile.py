@@ -137,6 +137,9 @@ class ZenohSection:
     connect: Annotated[list[Endpoint], BeforeValidator(_as_list)] = field(default_factory=list)
     multicast: Bool = False
     timestamping: Bool = True
+    # Samples each publisher keeps per key for late joiners (zenoh advanced pub/sub): a restarted
+    # recorder fetches what it missed from them. 0 = plain publishers.
+    publisher_cache: Annotated[int, Strict(), Field(ge=0)] = 0
     # Security (docs/security.md): raw zenoh JSON5 settings {"transport/link/tls/...": value}
     # applied after the above; string values expand ${ENV} and {service}. ``router_config`` is
     # for the router process only (ACL, credentials dictionary, listen certificate).

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+import zenoh
 
 from protocol import keys
 from protocol.errors import ProtocolError
@@ -51,8 +52,6 @@ def zenoh_config(section: ZenohSection, role: str = "service", connect: list[str
     (peer/client), connects to the router plus ``section.connect``, and as a peer listens on
     ``section.listen`` so gossip can link peers directly.
     """
-    import zenoh
-
     cfg = zenoh.Config()
     if role == "router":
         if not section.router:
@@ -90,8 +89,6 @@ def _expand(value: Any, service: str, where: str) -> Any:
 
 def _apply_security(cfg: Any, section: ZenohSection, role: str, service: str) -> None:
     """zenoh.config / router_config passthrough and usrpwd credentials (docs/security.md)."""
-    import zenoh
-
     layers = [("zenoh.config", section.config)] + ([("zenoh.router_config", section.router_config)] if role == "router" else [])
     for where, mapping in layers:
         for path, value in mapping.items():
@@ -112,23 +109,42 @@ def _apply_security(cfg: Any, section: ZenohSection, role: str, service: str) ->
         cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
 
 
+class ZenohConnectError(zenoh.ZError):
+    """A session could not open: names the endpoints and the likely cause, in one line."""
+
+
 def open_session(section: ZenohSection, role: str = "service", wait_s: float = 10.0, service: str = "client") -> Any:
     """Open the session; a client retries for ``wait_s`` because the router may start later.
 
     (A peer opens at once and zenoh keeps retrying its connect endpoints in the background.)
     """
-    import zenoh
-
     deadline = time.monotonic() + wait_s
     delay = 0.05
     while True:
         try:
             return zenoh.open(zenoh_config(section, role, service=service))
-        except zenoh.ZError:
-            if role == "router" or section.mode != "client" or time.monotonic() >= deadline:
-                raise
-            time.sleep(delay)
-            delay = min(delay * 2, 1.0)
+        except zenoh.ZError as exc:
+            if role != "router" and section.mode == "client" and time.monotonic() < deadline:
+                time.sleep(delay)
+                delay = min(delay * 2, 1.0)
+                continue
+            raise ZenohConnectError(_connect_problem(section, role, exc)) from exc
+
+
+def _connect_problem(section: ZenohSection, role: str, exc: Exception) -> str:
+    """Which endpoint refused and what usually causes it."""
+    detail = str(exc).split(" at /")[0].strip()
+    if role == "router":
+        return (f"zenoh router: cannot listen on {section.router} ({detail}): the port is taken (another "
+                f"router?) or its TLS certificate/key cannot be read")
+    eps = ([section.router] if section.router else []) + [e for e in section.connect if e != section.router]
+    causes = ["no router is listening there (start `echo-hri launch` on the router's host, or `echo-hri run router`)"]
+    if any(e.startswith(("tls/", "quic/")) for e in eps):
+        causes.append("TLS mismatch: the router's certificate is not signed by zenoh.config "
+                      "transport/link/tls/root_ca_certificate, or its name differs from the endpoint's host")
+    if section.auth:
+        causes.append(f"the router refused user {section.auth.get('user')!r} (zenoh.auth)")
+    return f"zenoh: cannot connect to {', '.join(eps) or '(no endpoint)'} ({detail}); likely: " + "; or ".join(causes)
 
 
 # ----------------------------------------------------------------------------- stats
@@ -316,7 +332,7 @@ class Service:
             with self._pub_lock:  # publish may come from zenoh callback threads too
                 pub = self._pubs.get(key)
                 if pub is None:
-                    pub = self._pubs[key] = self.session.declare_publisher(key)
+                    pub = self._pubs[key] = declare_publisher(self.session, key, self.profile.zenoh.publisher_cache)
         return pub
 
     def publish(self, key: str, msg: Any) -> None:
@@ -466,7 +482,7 @@ class Service:
         key = keys.stats(self.ns, self.name)
         from protocol.codec import encode
 
-        pub = self.session.declare_publisher(key)
+        pub = declare_publisher(self.session, key, self.profile.zenoh.publisher_cache)
         try:
             while not self._stop.wait(self._stats_period):
                 if self._parent_pid is not None and os.getppid() != self._parent_pid:
@@ -479,6 +495,17 @@ class Service:
                     self.log.exception("stats publish failed")
         finally:
             _quiet(pub.undeclare)
+
+
+def declare_publisher(session: Any, key: str, cache: int = 0) -> Any:
+    """A publisher on ``key``; with ``cache > 0`` an advanced one keeping its last ``cache``
+    samples for late joiners (a restarted recorder recovers its gap from them)."""
+    if cache <= 0:
+        return session.declare_publisher(key)
+    import zenoh.ext as zext
+
+    return zext.declare_advanced_publisher(session, key, cache=zext.CacheConfig(max_samples=cache),
+                                           publisher_detection=True)
 
 
 def check_key_matches(parsed: keys.ParsedKey, msg: Any) -> None:

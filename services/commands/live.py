@@ -26,7 +26,7 @@ SERVICE_MODULES = {
 
 
 def _fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
+    typer.echo("\n".join(f"error: {line}" for line in msg.splitlines()), err=True)
     raise typer.Exit(2)
 
 
@@ -39,11 +39,17 @@ def _load(profile: Path, overrides: list[str]):
         _fail(str(exc))
 
 
+def _positive(duration: float | None) -> None:
+    if duration is not None and not duration > 0:
+        _fail(f"--duration: a positive number of seconds, got {duration:g}")
+
+
 def run_service(service: str, profile_path: Path, overrides: list[str], duration: float | None) -> None:
     """Resolve a profile entry to its kind's module and run it in this process."""
     from services.runtime import configure_logging
 
     configure_logging(service)
+    _positive(duration)
     profile = _load(profile_path, overrides)
     if service not in profile.services:
         if service == "router" and profile.zenoh.router:
@@ -99,7 +105,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("launch")
     def launch_cmd(
-        profile: Path = typer.Argument(..., help="Deploy profile YAML, e.g. deploy/demo.yaml."),
+        profile: Path = typer.Argument(..., help="Deploy profile YAML, or a name in deploy/ (demo, jvrc1, ...)."),
         set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value (YAML-typed)."),
         duration: Optional[float] = typer.Option(None, "--duration", help="Stop everything after S seconds (with --summary: S seconds after all services are up)."),
         host: Optional[str] = typer.Option(None, "--host", help="Start only the services `hosts.<HOST>` lists."),
@@ -108,6 +114,7 @@ def register(app: typer.Typer) -> None:
         """Start every service of a profile as its own process; restart crashes; stop on Ctrl-C."""
         from services.launch import run_with_summary
 
+        _positive(duration)
         _load(profile, set_)  # a bad profile fails here with file/key/expectation
         run_with_summary(profile, set_, duration, host, summary=summary)
 
@@ -119,6 +126,7 @@ def register(app: typer.Typer) -> None:
         """Synthetic two-person scene → forecast → retarget TIAGo++ → smooth, recorded; then a summary."""
         from services.launch import run_with_summary
 
+        _positive(duration)
         if not DEMO_PROFILE.is_file():
             _fail(f"{DEMO_PROFILE}: the demo profile is missing from this installation")
         prof = _load(DEMO_PROFILE, set_)
