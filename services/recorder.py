@@ -13,7 +13,16 @@ Why it is built this way:
 * liveliness tokens (``health/<service>``) are recorded as JSON events, so a file shows when
   each service came and went;
 * per-topic counts (received / written / dropped and why) go to the file's metadata at close
-  and, aggregated by kind, to this service's stats every second.
+  and, aggregated by kind, to this service's stats every second; per-topic state is bounded
+  (``max_topics``: later topics are counted together under ``(other topics)`` and not written);
+* it never stops silently: a write error (disk full, ...) drops the health token and exits
+  non-zero so the launcher restarts it into a new file; at start it waits (without a health
+  token, logging why) until ``min_free_bytes`` are free; ``max_bytes``/``max_duration_s`` rotate
+  to a new file;
+* a chunk never spans more than ``chunk_ms / 2`` of receive time, however far behind the writer
+  is (it is closed before a message that would stretch it);
+* a (re)started recorder asks the publishers' caches (zenoh advanced pub/sub, profile key
+  ``zenoh.publisher_cache``) for the last ``history_s``, so a restart gap is filled in the new file.
 """
 
 from __future__ import annotations
@@ -23,12 +32,13 @@ import json
 import logging
 import os
 import queue
+import shutil
 import socket
 import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from echo_model.recording_io import JSON_ENCODING, JsonSchema, RecordingError, RecordingWriter, json_payload
 
@@ -37,6 +47,8 @@ log = logging.getLogger("echo.recorder")
 DEFAULT_QUEUE_SIZE = 20_000
 DEFAULT_QUEUE_BYTES = 256 << 20  # a burst of huge (garbage) payloads must not exhaust memory
 MAX_STATS_TOPICS = 80
+DEFAULT_MAX_TOPICS = 2_000
+OTHER_TOPICS = "(other topics)"
 TOPICS_METADATA = "echo-hri.topics"
 RECORDING_METADATA = "echo-hri.recording"
 HEALTH_SCHEMA = JsonSchema(
@@ -60,11 +72,12 @@ class TopicCounts:
     dropped_undecodable: int = 0
     dropped_queue_full: int = 0
     dropped_unknown_key: int = 0
+    dropped_topic_limit: int = 0
     bytes: int = 0
 
     @property
     def dropped(self) -> int:
-        return self.dropped_undecodable + self.dropped_queue_full + self.dropped_unknown_key
+        return self.dropped_undecodable + self.dropped_queue_full + self.dropped_unknown_key + self.dropped_topic_limit
 
 
 def output_path(template: str, namespace: str, service: str = "recorder", now: float | None = None) -> Path:
@@ -108,7 +121,9 @@ class Recorder:
 
     def __init__(self, path: str | Path, namespace: str, chunk_ms: float = 100.0, compression: str = "lz4",
                  queue_size: int = DEFAULT_QUEUE_SIZE, stats: Any = None, info: dict[str, str] | None = None,
-                 max_queue_bytes: int = DEFAULT_QUEUE_BYTES) -> None:
+                 max_queue_bytes: int = DEFAULT_QUEUE_BYTES, max_topics: int = DEFAULT_MAX_TOPICS,
+                 max_bytes: int | None = None, max_duration_s: float | None = None,
+                 next_path: Callable[[], Path] | None = None) -> None:
         if compression == "zstd":
             try:
                 import zstandard  # noqa: F401
@@ -117,7 +132,11 @@ class Recorder:
                 compression = "lz4"
         self.path = Path(path)
         self.namespace = namespace
-        self.writer = RecordingWriter(self.path, chunk_ms=chunk_ms, compression=compression)
+        self.max_topics = max_topics
+        self.max_bytes = max_bytes
+        self.max_duration_s = max_duration_s
+        self._next_path = next_path or (lambda: unique_path(self.path))
+        self.files: list[Path] = []
         self.chunk_ms = chunk_ms
         self.compression = compression
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
@@ -136,10 +155,22 @@ class Recorder:
             "compression": compression, "host": socket.gethostname(), "pid": str(os.getpid()),
             **(info or {}),
         }
-        # Written first, so even a recording recovered after a crash says what it is.
-        self.writer.add_metadata(RECORDING_METADATA, self.info)
-        self.writer.flush()
         self.error: BaseException | None = None
+        self.failed = threading.Event()  # set when the writer thread died (the service then exits non-zero)
+        self._channels: dict[str, int] = {}
+        self._open(self.path)
+
+    def _open(self, path: Path) -> None:
+        """Start a file; its metadata is written first, so even a recovered file says what it is."""
+        self.path = path
+        self.writer = RecordingWriter(path, chunk_ms=self.chunk_ms, compression=self.compression)
+        self.files.append(path)
+        self._channels = {}
+        self._file_started = time.monotonic()
+        self._file_bytes = 0
+        self._chunk_span: tuple[int, int] | None = None  # (min, max) receive time in the open chunk
+        self.writer.add_metadata(RECORDING_METADATA, {**self.info, "file_index": str(len(self.files) - 1)})
+        self.writer.flush()
 
     # -- producer side (any thread) ---------------------------------------------------------
 
@@ -147,7 +178,11 @@ class Recorder:
         with self._lock:
             c = self.counts.get(topic)
             if c is None:
-                c = self.counts[topic] = TopicCounts()
+                if len(self.counts) >= self.max_topics:  # junk keys must not grow memory
+                    topic = OTHER_TOPICS
+                    c = self.counts.get(topic)
+                if c is None:
+                    c = self.counts[topic] = TopicCounts()
             setattr(c, field_name, getattr(c, field_name) + n)
             if self._stats is not None:
                 self._stats.count(f"{field_name}.{kind}", n)
@@ -170,6 +205,11 @@ class Recorder:
         prefix = f"echo/{self.namespace}/"
         rel = topic[len(prefix):] if topic.startswith(prefix) else topic
         self._stats.count(f"topic:{rel}:{what}"[:128], n)
+
+    def _tracked(self, topic: str) -> bool:
+        """Whether ``topic`` has its own state (the first ``max_topics`` topics seen)."""
+        with self._lock:
+            return topic in self.counts and topic != OTHER_TOPICS
 
     def offer(self, key: str, payload: bytes, receive_ns: int | None = None) -> bool:
         """Enqueue one sample; False (and counted) when the queue is full. Never blocks."""
@@ -215,14 +255,14 @@ class Recorder:
         from protocol.errors import ProtocolError
         from protocol.keys import parse
 
-        channels: dict[str, int] = {}
         try:
             while True:
                 wait = self.writer.seconds_until_flush()
                 try:
                     item = self._queue.get(timeout=0.5 if wait is None else max(wait, 0.0005))
                 except queue.Empty:
-                    self.writer.maybe_flush()
+                    self._maybe_flush()
+                    self._maybe_rotate()
                     continue
                 if item is _STOP:
                     break
@@ -231,15 +271,14 @@ class Recorder:
                     with self._lock:
                         self._queued_bytes -= len(payload)
                 if payload is None:  # health event
-                    cid = channels.get(key)
+                    cid = self._channels.get(key)
                     if cid is None:
-                        cid = channels[key] = self.writer.channel(key, HEALTH_SCHEMA, JSON_ENCODING)
+                        cid = self._channels[key] = self.writer.channel(key, HEALTH_SCHEMA, JSON_ENCODING)
                     service = key.rsplit("/", 1)[-1]
                     data = json_payload({"service": service, "alive": bool(alive), "time_ns": receive_ns})
-                    self.writer.write(cid, data, receive_ns, receive_ns, 0, arrived)
+                    self._write(cid, data, receive_ns, receive_ns, 0, arrived)
                     self._count(key, "written", "health")
                     self._count(key, "bytes", "health", len(data))
-                    self.writer.maybe_flush()
                     continue
                 try:
                     kind = parse(key).kind
@@ -254,16 +293,63 @@ class Recorder:
                     if self.counts[key].dropped_undecodable == 1:
                         log.warning("undecodable %s on %s: %s (further ones on this topic counted)", kind, key, exc)
                     continue
-                cid = channels.get(key)
+                cid = self._channels.get(key)
                 if cid is None:
-                    cid = channels[key] = self.writer.channel(key, schema(cls), MESSAGE_ENCODING)
-                self.writer.write(cid, payload, receive_ns, _stamp(msg) or receive_ns, getattr(msg, "seq", 0), arrived)
+                    if not self._tracked(key):  # past max_topics: counted, not given a channel
+                        self._count(key, "dropped_topic_limit", kind)
+                        continue
+                    cid = self._channels[key] = self.writer.channel(key, schema(cls), MESSAGE_ENCODING)
+                self._write(cid, payload, receive_ns, _stamp(msg) or receive_ns, getattr(msg, "seq", 0), arrived)
                 self._count(key, "written", kind)
                 self._count(key, "bytes", kind, len(payload))
-                self.writer.maybe_flush()
-        except BaseException as exc:  # disk full, ...: say so, keep the process alive to report it
+        except BaseException as exc:  # disk full, ...: the service sees ``failed`` and exits non-zero
             self.error = exc
-            log.exception("recorder writer thread failed; recording stops at %s", self.path)
+            log.error("recorder cannot write %s: %s: stopping (the launcher restarts it into a new file)",
+                      self.path, exc)
+            self.failed.set()
+
+    def _write(self, cid: int, data: bytes, receive_ns: int, publish_ns: int, seq: int, arrived: int) -> None:
+        """One message; the open chunk is closed first if this message would stretch it past
+        ``chunk_ms / 2`` of receive time (a writer that fell behind must not build long chunks)."""
+        span = self._chunk_span
+        if span is not None:
+            lo, hi = min(span[0], receive_ns), max(span[1], receive_ns)
+            if hi - lo > self.chunk_ms * 1e6 / 2:
+                self.writer.flush()
+                span = None
+        self._chunk_span = (receive_ns, receive_ns) if span is None else (min(span[0], receive_ns),
+                                                                           max(span[1], receive_ns))
+        self.writer.write(cid, data, receive_ns, publish_ns, seq, arrived)
+        self._file_bytes += len(data)
+        self._maybe_flush()
+        self._maybe_rotate()
+
+    def _maybe_flush(self) -> None:
+        if self.writer.maybe_flush():
+            self._chunk_span = None
+
+    def _maybe_rotate(self) -> None:
+        too_big = self.max_bytes is not None and self._file_bytes >= self.max_bytes
+        too_long = self.max_duration_s is not None and time.monotonic() - self._file_started >= self.max_duration_s
+        if not (too_big or too_long):
+            return
+        old = self.path
+        self._finish_file()
+        self._open(self._next_path())
+        log.info("rotated %s -> %s (%s)", old, self.path, "max_bytes" if too_big else "max_duration_s")
+        if self._stats is not None:
+            self._stats.count("rotations")
+
+    def _finish_file(self) -> None:
+        counts = self.snapshot()
+        self.writer.add_metadata(TOPICS_METADATA, {t: json.dumps(asdict(c), sort_keys=True)
+                                                   for t, c in sorted(counts.items())})
+        self.writer.add_metadata(RECORDING_METADATA + ".end", {
+            "stopped_ns": str(time.time_ns()),
+            "messages": str(self.writer.messages),
+            "dropped": str(sum(c.dropped for c in counts.values())),
+        })
+        self.writer.close()
 
     # -- shutdown ----------------------------------------------------------------------------
 
@@ -284,14 +370,7 @@ class Recorder:
                 return self.snapshot()
         counts = self.snapshot()
         if self.error is None:
-            self.writer.add_metadata(TOPICS_METADATA, {t: json.dumps(asdict(c), sort_keys=True)
-                                                       for t, c in sorted(counts.items())})
-            self.writer.add_metadata(RECORDING_METADATA + ".end", {
-                "stopped_ns": str(time.time_ns()),
-                "messages": str(sum(c.written for c in counts.values())),
-                "dropped": str(sum(c.dropped for c in counts.values())),
-            })
-            self.writer.close()
+            self._finish_file()
         total = sum(c.written for c in counts.values())
         dropped = sum(c.dropped for c in counts.values())
         log.info("wrote %d messages on %d topics to %s (%d dropped)", total, len(counts), self.path, dropped)
@@ -324,24 +403,83 @@ def run(profile: Any, name: str = "recorder", duration_s: float | None = None, o
         if queue_size < 1:
             raise ProfileError(profile.path, f"services.{name}.queue_size", f"an integer >= 1, got {queue_size}")
         raise ProfileError(profile.path, f"services.{name}.compression", f"lz4, zstd or none, got {compression!r}")
-    path = unique_path(output_path(template, profile.namespace, name))
+    def next_path() -> Path:
+        return unique_path(output_path(template, profile.namespace, name))
+
+    path = next_path()
+    min_free = int(getattr(cfg, "min_free_bytes", 0))
+    if not wait_for_space(path.parent, min_free, duration_s):
+        return path
     svc = Service(name, profile)
     svc.start()
     recorder: Recorder | None = None
+    history: Any = None
     try:
         recorder = Recorder(path, profile.namespace, chunk_ms, compression, queue_size, stats=svc.stats,
-                            info={"profile": str(profile.path), "service": name})
+                            info={"profile": str(profile.path), "service": name},
+                            max_topics=int(getattr(cfg, "max_topics", DEFAULT_MAX_TOPICS)),
+                            max_bytes=getattr(cfg, "max_bytes", None), max_duration_s=getattr(cfg, "max_duration_s", None),
+                            next_path=next_path)
         recorder.start()
-        svc.subscribe_raw(keys.everything(profile.namespace), recorder.on_sample)
+        history = subscribe_with_history(svc.session, keys.everything(profile.namespace), recorder.on_sample,
+                                         float(getattr(cfg, "history_s", 0.0)))
         svc.watch_health(lambda key, alive: recorder.offer_health(key, alive, time.time_ns()))
         log.info("recording echo/%s/** to %s (chunk %.0f ms, %s)", profile.namespace, path, chunk_ms,
                  recorder.compression)
+        svc.every(0.1, lambda: recorder.failed.is_set() and svc.stop())
         svc.run(duration_s)
     finally:
-        svc.close()
+        if history is not None:
+            try:
+                history.undeclare()
+            except Exception:  # the session may already be gone
+                pass
+        svc.close()  # the health token goes first: nobody takes a failed recorder for a working one
         if recorder is not None:
             recorder.close()
+    if recorder is not None and recorder.error is not None:
+        raise RecordingError(f"recorder: cannot write {recorder.path}: {recorder.error}")
     return path
+
+
+def free_bytes(directory: Path) -> int:
+    """Free bytes on the file system of ``directory`` (its nearest existing parent)."""
+    d = Path(directory).resolve()
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    return shutil.disk_usage(d).free
+
+
+def wait_for_space(directory: Path, min_free: int, duration_s: float | None = None) -> bool:
+    """Block (no health token yet, one log line) until ``min_free`` bytes are free; False if
+    ``duration_s`` ran out first. Why wait, not exit: a restart loop would not free the disk, and
+    the launcher must not give up the rest of the pipeline because recordings cannot be written."""
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    logged = False
+    while True:
+        free = free_bytes(directory)
+        if free >= min_free:
+            if logged:
+                log.info("%s: %d bytes free: recording", directory, free)
+            return True
+        if not logged:
+            log.error("%s: only %d bytes free, need recorder.min_free_bytes = %d: waiting for space (not recording)",
+                      directory, free, min_free)
+            logged = True
+        if deadline is not None and time.monotonic() >= deadline:
+            return False
+        time.sleep(0.5)
+
+
+def subscribe_with_history(session: Any, key: str, callback: Callable[[Any], None], history_s: float) -> Any:
+    """A subscriber that, with ``history_s > 0``, also fetches what the publishers' caches hold
+    of the last ``history_s`` (zenoh advanced pub/sub; late-joining publishers included)."""
+    if history_s <= 0:
+        return session.declare_subscriber(key, callback)
+    import zenoh.ext as zext
+
+    return zext.declare_advanced_subscriber(
+        session, key, callback, history=zext.HistoryConfig(detect_late_publishers=True, max_age=history_s))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,6 +7,7 @@ import json
 from echo_model.recording_io import metadata_dict, read_all
 from protocol.codec import encode
 from services.recorder import Recorder, output_path, unique_path
+from tests.helpers import wait_until
 from tests.recording_util import pose, skeleton
 
 
@@ -16,6 +17,8 @@ def test_full_queue_drops_and_counts_and_metadata_balances(tmp_path):
     for topic, msg, t in items:  # writer thread not started yet: the queue fills up
         rec.offer(topic, encode(msg), t)
     rec.start()
+    # the writer drains the 5 queued first, so the next three find room (a condition, not a sleep)
+    wait_until(lambda: rec.snapshot()[items[0][0]].written == 5, 10, what="queued frames written")
     rec.offer(items[0][0], b"\xffnot protobuf", 10**18)
     rec.offer("echo/q/what/is/this", b"x", 10**18)
     rec.offer_health("echo/q/health/forecast", True, 10**18)
