@@ -10,4 +10,5 @@ services:
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 500, stale_after_ms: 300}
+  sim:      {rate_hz: 500}              # MuJoCo robot from the URDF: applies commands, publishes .../state
   recorder: {out: "recordings/{namespace}-{time}.mcap", chunk_ms: 100}

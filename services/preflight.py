@@ -111,7 +111,7 @@ def _secrets(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
 
 
 def _robot(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
-    if profile.robot is None or not _kinds(profile, names) & {"retarget", "smooth"}:
+    if profile.robot is None or not _kinds(profile, names) & {"retarget", "smooth", "sim", "ros2"}:
         return
     from echo_model.robots import get_robot
 

@@ -256,6 +256,33 @@ class RecorderConfig(ServiceConfig):
     history_s: NonNegative = 5.0  # how far back a (re)started recorder asks publisher caches
 
 
+@service_kind("sim")
+@dataclass(config=SECTION)
+class SimConfig(ServiceConfig):
+    """A MuJoCo-simulated robot (services/sim.py)."""
+
+    rate_hz: Positive = 200.0  # control rate: one command applied and one JointState published per cycle
+    timestep_ms: Positive = 2.0  # longest physics step (the cycle is split into equal steps)
+    bandwidth_hz: Positive = 8.0  # position-loop bandwidth the per-joint gains are set for
+    gains: Mapping = field(default_factory=dict)  # {joint: kp} overrides (N m/rad or N/m)
+    hold_after_ms: Positive = 50.0  # no command this long: hold the last position
+    contacts: Bool = False
+
+
+@service_kind("ros2")
+@dataclass(config=SECTION)
+class Ros2Config(ServiceConfig):
+    """A ROS 2 robot over rmw_zenoh (services/ros2): our commands out, its /joint_states in."""
+
+    robot_endpoint: Str = "tcp/localhost:7447"  # the robot's rmw_zenohd (client mode)
+    domain_id: Annotated[int, Strict(), Field(ge=0, le=232)] = 0
+    distro: Annotated[Str, AfterValidator(_one_of(("humble", "jazzy", "kilted", "rolling")))] = "jazzy"
+    interface: Annotated[Str, AfterValidator(_one_of(("trajectory", "forward")))] = "trajectory"
+    joint_states_topic: Str = "/joint_states"
+    lookahead_ms: Positive = 50.0  # time_from_start of each JointTrajectory point
+    node_name: Str = "echo_hri_bridge"
+
+
 @service_kind("monitor")
 @dataclass(config=SECTION)
 class MonitorConfig(ServiceConfig):
@@ -620,8 +647,8 @@ class _Validator:
         kinds = {c.kind for c in profile.services.values()}
         if "router" in kinds and not profile.zenoh.router:
             self.fail("zenoh.router", "an endpoint for the router service to listen on (services.router is set)")
-        if kinds & {"retarget", "smooth"} and profile.robot is None:
-            self.fail("robot", "a robot section (retarget/smooth services need one)")
+        if kinds & {"retarget", "smooth", "sim", "ros2"} and profile.robot is None:
+            self.fail("robot", "a robot section (retarget/smooth/sim/ros2 services need one)")
         robot = profile.robot
         if robot is None:
             return

@@ -2,17 +2,27 @@
 
 A thin process around :class:`echo_model.robots.smoothing.JointSmoother`. Why it does not use
 the runtime's event loop for the control cycle: that loop multiplexes handlers and timers and
-would add their latency to the command stream. Instead targets are decoded on zenoh's thread
-into a one-slot mailbox (only the newest target matters), and the main thread runs a
-deadline-scheduled loop on ``time.perf_counter``: each cycle takes the mailbox, advances the
-smoother by one ``dt`` and publishes one command. A cycle that starts after its deadline plus
-one period is an overrun (counted); the schedule then restarts from now instead of bursting
-to catch up, because a burst of commands would compress motion in time.
+would add their latency to the command stream. Targets are decoded on zenoh's thread into a
+one-slot mailbox (only the newest target matters) that wakes the control loop, which runs on
+``time.perf_counter`` slots of one period each:
+
+* a cycle runs at its slot, or **as soon as a target arrives** (planned for the next slot and
+  published at once, stamped with that slot's time): the capture → command latency carries no
+  wait for the tick, and the smoother still advances exactly one ``dt`` per slot;
+* a cycle that starts more than one period after its slot is an overrun (counted); the
+  schedule restarts from now instead of bursting to catch up.
+
+Feedback (``echo/<ns>/robot/<robot>/state``): at start the smoother begins at the robot's
+measured positions; without a state stream it asks the command key (``session.get``) for the
+command the robot holds (the simulator and the ROS 2 bridge answer it), so a smoother restarted
+after a crash continues where the robot is, never from zero. Every measured state feeds the
+tracking-error watchdog (``JointSmoother.observe``).
 
 Stats (``echo/<ns>/stats/smooth``): rate of ``cycles``, ``overruns``, the smoother's counters
-(``interventions``, ``stale_stops``, ``target_rejected.<reason>``, ...), and latencies
-``capture_to_command`` (capture of the newest input → first command using it), ``cycle``
-(compute time of one cycle) and ``wake_late`` (how late the loop woke).
+(``interventions``, ``stale_stops``, ``tracking_faults``, ``target_rejected.<reason>``,
+``state_rejected``), and latencies ``capture_to_command`` (capture of the newest input → first
+command using it), ``cycle`` (compute time), ``wake_late`` and ``tracking_error_mrad`` (max
+|measured − commanded| over the joints, milliradians or mm).
 """
 
 from __future__ import annotations
@@ -33,21 +43,31 @@ STATS_SYNC_S = 0.25  # how often the smoother's counters are copied into the ser
 
 
 class TargetMailbox:
-    """Newest-wins slot between zenoh's callback thread and the control loop."""
+    """Newest-wins slot between zenoh's callback thread and the control loop; ``wait`` wakes the
+    loop the moment something is put."""
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
         self._msg: Any = None
-        self.coalesced = 0  # targets replaced before the loop took them
+        self.coalesced = 0  # messages replaced before the loop took them
 
     def put(self, msg: Any) -> None:
-        with self._lock:
+        with self._cond:
             if self._msg is not None:
                 self.coalesced += 1
             self._msg = msg
+            self._cond.notify()
 
     def take(self) -> Any:
-        with self._lock:
+        with self._cond:
+            msg, self._msg = self._msg, None
+        return msg
+
+    def wait(self, timeout_s: float) -> Any:
+        """The newest message, waiting up to ``timeout_s`` for one; None if none came."""
+        with self._cond:
+            if self._msg is None and timeout_s > 0:
+                self._cond.wait(timeout_s)
             msg, self._msg = self._msg, None
         return msg
 
@@ -66,14 +86,20 @@ def build_smoother(profile: Profile, name: str = "smooth") -> Any:
     options = dict(cfg.limits)
     margin = options.pop("position_margin", None)
     key = f"services.{name}"
+    bounds = cfg.tracking_error_bound
+    per_joint = dict(bounds) if isinstance(bounds, dict) else {}
+    default_bound = per_joint.pop("default", 0.3 if per_joint or isinstance(bounds, dict) else bounds)
     try:
         limits = JointLimits.from_robot(robot, options)
         sm_cfg = SmootherConfig(latency_s=cfg.latency_ms / 1e3, stale_after_s=cfg.stale_after_ms / 1e3,
+                                tracking_error_bound=float(default_bound),
+                                tracking_error_after_s=cfg.tracking_error_ms / 1e3,
                                 **({} if margin is None else {"position_margin": float(margin)}))
-        return JointSmoother(limits, 1.0 / cfg.rate_hz, sm_cfg, log_rejections=False)
+        return JointSmoother(limits, 1.0 / cfg.rate_hz, sm_cfg, log_rejections=False, tracking_bounds=per_joint)
     except LimitsError as exc:
         sub = {"dt": "rate_hz", "latency_s": "latency_ms", "stale_after_s": "stale_after_ms",
-               "position_margin": "limits.position_margin"}.get(exc.key, exc.key)
+               "position_margin": "limits.position_margin",
+               "tracking_error_after_s": "tracking_error_ms"}.get(exc.key, exc.key)
         raise ProfileError(profile.path, f"{key}.{sub}", exc.problem) from None
     except (TypeError, ValueError) as exc:
         raise ProfileError(profile.path, f"{key}.limits", str(exc)) from None
@@ -124,60 +150,168 @@ def run(profile: Profile, name: str = "smooth", duration_s: float | None = None)
     svc.start()
     svc.log.info("robot %s: %d joints at %.0f Hz, stale after %.0f ms, latency %.0f ms", robot, len(joint_names),
                  cfg.rate_hz, cfg.stale_after_ms, cfg.latency_ms)
-    mailbox = TargetMailbox()
+    targets, states = TargetMailbox(), TargetMailbox()
     target_key = keys.robot_target(svc.ns, robot)
     command_key = keys.robot_command(svc.ns, robot)
-    svc.subscribe(target_key, mailbox.put, inline=True)
+    svc.subscribe(keys.robot_state(svc.ns, robot), states.put, inline=True)
+    seq = start_from_robot(svc, smoother, states, command_key, cfg.state_wait_ms / 1e3)
+    svc.subscribe(target_key, targets.put, inline=True)
     publisher = svc.publisher(command_key)
     try:
-        _control_loop(svc, smoother, mailbox, robot, joint_names, publisher, target_key, duration_s)
+        _control_loop(svc, smoother, targets, states, robot, joint_names, publisher, target_key, duration_s, seq)
     finally:
         svc.close()
 
 
-def _control_loop(svc: Any, smoother: Any, mailbox: TargetMailbox, robot: str, joint_names: list[str],
-                  publisher: Any, target_key: str, duration_s: float | None) -> None:
+def state_positions(state: Any, joint_names: list[str]) -> np.ndarray:
+    """A JointState's positions in the smoother's joint order; ProtocolError("joint_names") when
+    the state lacks one of the joints (a ROS robot's /joint_states may carry more)."""
+    from protocol.errors import ProtocolError
+
+    index = {n: i for i, n in enumerate(state.joint_names)}
+    missing = [j for j in joint_names if j not in index]
+    if missing:
+        raise ProtocolError("joint_names", f"state of robot {state.robot} lacks joints {missing[:4]}")
+    return state.positions[[index[j] for j in joint_names]].astype(np.float64)
+
+
+def last_command(session: Any, command_key: str, timeout_s: float) -> Any:
+    """The command the robot holds, from whoever answers ``get`` on the command key (the
+    simulator, the ROS 2 bridge); None when nobody does."""
+    from protocol.codec import decode
+    from protocol.errors import ProtocolError
+    from protocol.messages import JointCommand
+
+    newest = None
+    for reply in session.get(command_key, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            cmd = decode(JointCommand, reply.ok.payload.to_bytes())
+        except ProtocolError:
+            continue
+        if newest is None or cmd.stamp_ns > newest.stamp_ns:
+            newest = cmd
+    return newest
+
+
+def start_from_robot(svc: Any, smoother: Any, states: TargetMailbox, command_key: str, wait_s: float) -> int:
+    """Reset the smoother to where the robot is; returns the command seq to continue from.
+
+    Order: a measured state (waits up to ``wait_s``); else the last command the robot holds;
+    else the neutral pose, with a warning (nothing is known about the robot).
+    """
+    from protocol.errors import ProtocolError
+
+    names = list(smoother.limits.joint_names)
+    state = states.wait(wait_s)
+    if state is not None:
+        try:
+            smoother.reset(state_positions(state, names))
+            svc.log.info("starting from the measured state (%s, command seq %d)", state.source or "robot",
+                         state.command_seq)
+            return int(state.command_seq)
+        except ProtocolError as exc:
+            svc.log.warning("robot state unusable (%s): asking for the last command instead", exc)
+    cmd = last_command(svc.session, command_key, max(wait_s, 0.5))
+    if cmd is not None:
+        try:
+            smoother.reset(state_positions(cmd, names))
+            svc.log.info("no robot state: starting from the last command the robot holds (seq %d)", cmd.seq)
+            return int(cmd.seq)
+        except ProtocolError as exc:
+            svc.log.warning("last command unusable (%s)", exc)
+    svc.log.warning("no robot state and no last command within %.1f s: starting from the neutral pose", wait_s)
+    return 0
+
+
+class _CommandRing:
+    """The last commands by seq, to pair a measured state with the command it was measured under."""
+
+    def __init__(self, size: int = 512) -> None:
+        self._by_seq: dict[int, np.ndarray] = {}
+        self._order: list[int] = []
+        self._size = size
+        self.last: np.ndarray | None = None
+
+    def add(self, seq: int, positions: np.ndarray) -> None:
+        self._by_seq[seq] = positions
+        self._order.append(seq)
+        self.last = positions
+        if len(self._order) > self._size:
+            self._by_seq.pop(self._order.pop(0), None)
+
+    def get(self, seq: int) -> np.ndarray | None:
+        return self._by_seq.get(seq, self.last)
+
+
+def _control_loop(svc: Any, smoother: Any, targets: TargetMailbox, states: TargetMailbox, robot: str,
+                  joint_names: list[str], publisher: Any, target_key: str, duration_s: float | None,
+                  seq: int = 0) -> None:
     from protocol.codec import encode
+    from protocol.errors import ProtocolError
 
     period = smoother.dt
-    state = _Loop(synced=dict.fromkeys(smoother.counters, 0), last_sync=time.perf_counter())
+    state = _Loop(seq=seq, synced=dict.fromkeys(smoother.counters, 0), last_sync=time.perf_counter())
     logged: set[str] = set()
     bounds32 = float32_bounds(smoother.limits.lower, smoother.limits.upper)
+    ring = _CommandRing()
+    faulted = False
     start = time.perf_counter()
     end = None if duration_s is None else start + duration_s
-    deadline = start
+    slot = start
     while not svc.stopping:
+        target = targets.wait(slot - time.perf_counter())
         woke = time.perf_counter()
         if end is not None and woke >= end:
             break
-        late = woke - deadline
-        svc.stats.latency("wake_late", late * 1e3)
-        if late > period:  # missed at least one slot: count, restart the schedule from now
-            state.overruns += 1
-            svc.stats.count("overruns")
-            deadline = woke
+        if target is None and woke < slot:
+            continue  # woken early with nothing to do
+        if target is None:
+            late = woke - slot
+            svc.stats.latency("wake_late", late * 1e3)
+            if late > period:  # missed at least one slot: count, restart the schedule from now
+                state.overruns += 1
+                svc.stats.count("overruns")
+                slot = woke
+        # The command is for `slot` (now, or up to one period ahead when a target woke us).
         now_ns = time.time_ns()
-        target = mailbox.take()
+        slot_ns = now_ns + max(0, int((slot - woke) * 1e9))
         if target is not None and not smoother.offer(target, now_ns):
             _log_rejection(svc, smoother, target_key, logged)
-        cmd = smoother.update(None, now_ns)
+        measured = states.take()
+        if measured is not None:
+            try:
+                err = smoother.observe(state_positions(measured, joint_names), ring.get(measured.command_seq), now_ns)
+                svc.stats.latency("tracking_error_mrad", float(err.max()) * 1e3)
+            except ProtocolError as exc:
+                svc.stats.count("state_rejected")
+                if "state" not in logged:
+                    logged.add("state")
+                    svc.log.warning("robot state not usable: %s (further ones counted as state_rejected)", exc)
+        cmd = smoother.update(None, slot_ns)
+        if cmd.fault and not faulted:
+            svc.stats.count("tracking_faults")
+            svc.log.warning("tracking-error watchdog: braking to a stop; joints over the bound: %s",
+                            ", ".join(f"{k} {v:.3f}" for k, v in smoother.last_fault.items()))
+        faulted = cmd.fault
         state.seq += 1
-        publisher.put(encode(to_command(cmd, robot, joint_names, state.seq, now_ns, bounds32)))
+        msg = to_command(cmd, robot, joint_names, state.seq, slot_ns, bounds32)
+        publisher.put(encode(msg))
+        ring.add(state.seq, msg.positions)
+        sent_ns = time.time_ns()
         svc.stats.count("published.command")
         svc.stats.count("cycles")
         if cmd.new_target and cmd.input_capture_time_ns:
-            svc.stats.latency("capture_to_command", (now_ns - cmd.input_capture_time_ns) / 1e6)
+            svc.stats.latency("capture_to_command", (sent_ns - cmd.input_capture_time_ns) / 1e6)
         done = time.perf_counter()
         svc.stats.latency("cycle", (done - woke) * 1e3)
         if done - state.last_sync >= STATS_SYNC_S:
-            _sync_counters(svc, smoother, mailbox, state)
+            _sync_counters(svc, smoother, targets, state)
             state.last_sync = done
-        deadline += period
-        pause = deadline - time.perf_counter()
-        if pause > 0:
-            time.sleep(pause)
-    _sync_counters(svc, smoother, mailbox, state)
-    svc.log.info("control loop ended after %d cycles (%d overruns); counters %s", state.seq, state.overruns,
+        slot += period
+    _sync_counters(svc, smoother, targets, state)
+    svc.log.info("control loop ended at seq %d (%d overruns); counters %s", state.seq, state.overruns,
                  {k: v for k, v in smoother.counters.items() if v})
 
 
@@ -198,7 +332,7 @@ def _sync_counters(svc: Any, smoother: Any, mailbox: TargetMailbox, state: _Loop
     current["coalesced"] = mailbox.coalesced
     for name, value in current.items():
         delta = value - state.synced.get(name, 0)
-        if delta and name != "cycles":
+        if delta and name not in ("cycles", "tracking_faults"):
             stat = f"target_{name}" if name.startswith("rejected.") else name
             svc.stats.count(stat, delta)
     state.synced = current

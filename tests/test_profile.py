@@ -100,7 +100,7 @@ def _base(**changes):
     (_base(scenes={"count": 0}), "scenes.count", ">= 1"),
     (_base(robot={"name": "tiago_dual", "stands_in_for": "p7"}), "robot.stands_in_for", "a person of some scene"),
     (_base(robot={"stands_in_for": "p1"}), "robot.name", "required"),
-    (_base(robot=None), "robot", "retarget/smooth services need one"),
+    (_base(robot=None), "robot", "retarget/smooth/sim/ros2 services need one"),
     (_base(services={"router": {}, "frobnicate": {}}), "services.frobnicate", "a service kind"),
     (_base(services={"router": {}, "ingest": {"rate": 30}}), "services.ingest.rate", "unknown key"),
     (_base(services={"router": {}, "ingest": {"rate_hz": "fast"}}), "services.ingest.rate_hz", "a number"),

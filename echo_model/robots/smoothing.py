@@ -25,6 +25,12 @@ its current state to a stop and holds; a fresh target resumes tracking from the 
 (continuous in position, velocity and acceleration). Targets with NaN/Inf, a wrong shape or
 unknown joint names are rejected and counted; the last good one stays in use.
 
+Feedback: a smoother starts from the robot's measured (or last commanded) positions
+(``reset``), never from zero, and :meth:`JointSmoother.observe` compares measured with
+commanded positions; a joint off by more than its bound for longer than
+``tracking_error_after_s`` trips a latched fault that brakes to a stop and holds until the
+robot has caught up again (every error under half its bound).
+
 The smoother is pure: output depends only on (limits, config, the sequence of ``update``
 calls and the ``now_ns`` passed in). No zenoh, no wall clock, no globals.
 """
@@ -202,6 +208,8 @@ class SmootherConfig:
     position_margin: float = 0.01
     max_margin: float = 0.05
     feedforward_horizon_s: float = 0.3
+    tracking_error_bound: float = 0.3  # rad or m, every joint (per-joint: JointSmoother(tracking_bounds=))
+    tracking_error_after_s: float = 0.3
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
@@ -214,6 +222,10 @@ class SmootherConfig:
             raise LimitsError("max_margin", f"expected a finite number >= 0, got {self.max_margin}")
         if not (math.isfinite(self.feedforward_horizon_s) and self.feedforward_horizon_s > 0):
             raise LimitsError("feedforward_horizon_s", f"expected a finite number > 0, got {self.feedforward_horizon_s}")
+        if not (math.isfinite(self.tracking_error_bound) and self.tracking_error_bound > 0):
+            raise LimitsError("tracking_error_bound", f"expected a finite number > 0, got {self.tracking_error_bound}")
+        if not (math.isfinite(self.tracking_error_after_s) and self.tracking_error_after_s >= 0):
+            raise LimitsError("tracking_error_after_s", f"expected a finite number >= 0, got {self.tracking_error_after_s}")
 
 
 @dataclass
@@ -230,6 +242,7 @@ class SmoothedCommand:
     cycle: int
     interventions: int = 0  # DOF-steps replaced by the safety filter this cycle
     new_target: bool = False  # first cycle using a newly accepted target
+    fault: bool = False  # the tracking-error watchdog holds the robot (see JointSmoother.observe)
 
 
 @dataclass
@@ -281,6 +294,7 @@ IDLE, TRACKING, STOPPING, HOLDING = "idle", "tracking", "stopping", "holding"
 COUNTER_NAMES = (
     "cycles", "targets_accepted", "targets_rejected", "target_clamped_cycles", "target_velocity_limited_cycles",
     "interventions", "intervention_dofs", "ruckig_errors", "residual_clamps", "stale_stops", "resumes",
+    "tracking_faults", "tracking_recoveries",
 )
 
 
@@ -292,7 +306,8 @@ class JointSmoother:
     """
 
     def __init__(self, limits: JointLimits, dt: float, config: SmootherConfig | None = None,
-                 initial_positions: Sequence[float] | np.ndarray | None = None, log_rejections: bool = True) -> None:
+                 initial_positions: Sequence[float] | np.ndarray | None = None, log_rejections: bool = True,
+                 tracking_bounds: Mapping[str, float] | None = None) -> None:
         from ruckig import InputParameter, OutputParameter, Ruckig, Synchronization
 
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 1e-4 <= dt <= 0.1):
@@ -343,6 +358,11 @@ class JointSmoother:
         self._inp.target_velocity = [0.0] * n
         self._inp.target_acceleration = [0.0] * n
 
+        self.tracking_bound = _per_joint("tracking_error_bound", dict(tracking_bounds or {}), limits.joint_names,
+                                         np.full(n, self.config.tracking_error_bound))
+        self._fault = False
+        self._over_since: int | None = None
+        self.last_fault: dict[str, float] = {}  # joint -> |error| when the watchdog last tripped
         self._counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._rejected: dict[str, int] = {}
         self._logged: set[str] = set()
@@ -352,17 +372,18 @@ class JointSmoother:
 
     # ------------------------------------------------------------------ public state
     def reset(self, positions: Sequence[float] | np.ndarray | None = None) -> None:
-        """Start at rest at ``positions`` (clipped into the target bounds), forgetting targets.
+        """Start at rest at ``positions`` (the robot's measured or last commanded pose, clipped
+        into the hard limits only: any further clipping would be a jump), forgetting targets.
 
-        Default: 0 per joint, clipped into the target bounds (mid-range for unbounded joints).
+        Default (no pose known): 0 per joint, clipped into the target bounds.
         """
         if positions is None:
-            p = np.zeros(self._n)
+            self._p = np.clip(np.zeros(self._n), self._lo_t, self._hi_t)
         else:
             p = np.asarray(positions, dtype=np.float64).reshape(-1)
             if p.shape != (self._n,) or not np.isfinite(p).all():
                 raise LimitsError("initial_positions", f"expected {self._n} finite values, got {np.asarray(positions).shape}")
-        self._p = np.clip(p, self._lo_t, self._hi_t)
+            self._p = np.clip(p, self.limits.lower, self.limits.upper)
         self._v = np.zeros(self._n)
         self._a = np.zeros(self._n)
         self._stop_from = (self._p, self._v, self._a)
@@ -375,6 +396,8 @@ class JointSmoother:
         self._mode = IDLE
         self._stop_k = 0
         self._cycle = 0
+        self._fault = False
+        self._over_since = None
 
     @property
     def mode(self) -> str:
@@ -396,6 +419,42 @@ class JointSmoother:
     def target_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._lo_t.copy(), self._hi_t.copy()
 
+    @property
+    def fault(self) -> bool:
+        """True while the tracking-error watchdog holds the robot."""
+        return self._fault
+
+    def observe(self, measured: np.ndarray, commanded: np.ndarray, now_ns: int) -> np.ndarray:
+        """Feed one measured joint state; returns |measured - commanded| per joint.
+
+        ``commanded``: the command in effect when ``measured`` was taken (the caller pairs them,
+        e.g. by ``JointState.command_seq``). An error over its bound on any joint for longer
+        than ``tracking_error_after_s`` trips the fault (counted as ``tracking_faults``, joints in
+        ``last_fault``): the smoother brakes to a stop and holds. Once stopped with every error
+        under half its bound, the fault clears (``tracking_recoveries``) and tracking resumes
+        from the commanded state, continuous as after a stale stop.
+        """
+        err = np.abs(np.asarray(measured, dtype=np.float64) - np.asarray(commanded, dtype=np.float64))
+        now_ns = int(now_ns)
+        over = err > self.tracking_bound
+        if over.any():
+            if self._over_since is None:
+                self._over_since = now_ns
+            if (not self._fault and now_ns - self._over_since >= self.config.tracking_error_after_s * 1e9):
+                self._fault = True
+                self._counters["tracking_faults"] += 1
+                self.last_fault = {self.limits.joint_names[i]: float(err[i]) for i in np.flatnonzero(over)}
+                log.warning("tracking error over the bound for %.0f ms on %s: braking to a stop",
+                            self.config.tracking_error_after_s * 1e3,
+                            ", ".join(f"{k} {v:.3f}" for k, v in self.last_fault.items()))
+        else:
+            self._over_since = None
+        if self._fault and self._mode in (HOLDING, IDLE) and (err <= 0.5 * self.tracking_bound).all():
+            self._fault = False
+            self._counters["tracking_recoveries"] += 1
+            log.info("robot caught up again (max error %.4f): tracking resumes", float(err.max()))
+        return err
+
     # ------------------------------------------------------------------ one cycle
     def update(self, target_trajectory: Any | None, now_ns: int) -> SmoothedCommand:
         """Advance one control cycle of ``dt`` and return the command for it.
@@ -410,7 +469,7 @@ class JointSmoother:
         self._cycle += 1
         self._counters["cycles"] += 1
         tgt = self._target
-        fresh = tgt is not None and self._is_fresh(tgt, now_ns)
+        fresh = tgt is not None and self._is_fresh(tgt, now_ns) and not self._fault
         interventions = 0
         if fresh:
             if self._mode in (STOPPING, HOLDING):
@@ -419,7 +478,8 @@ class JointSmoother:
             interventions = self._track(tgt, now_ns)
         else:
             if self._mode == TRACKING:
-                self._counters["stale_stops"] += 1
+                if not self._fault:
+                    self._counters["stale_stops"] += 1
                 self._begin_stop()
             if self._mode == STOPPING:
                 self._stop_step()
@@ -431,7 +491,7 @@ class JointSmoother:
             positions=self._p.copy(), velocities=self._v.copy(), accelerations=self._a.copy(),
             mode=self._mode, stopping=self._mode != TRACKING,
             input_capture_time_ns=tgt.input_capture_time_ns if tgt is not None else 0,
-            cycle=self._cycle, interventions=interventions, new_target=first_use,
+            cycle=self._cycle, interventions=interventions, new_target=first_use, fault=self._fault,
         )
 
     def offer(self, target: Any, now_ns: int) -> bool:
@@ -641,8 +701,9 @@ class JointSmoother:
         self._stop_duration = float(np.max(brake_duration(self._v, self._a, self._amax, self._jmax)))
         self._mode = STOPPING
         self._stop_k = 0
-        log.info("no fresh target for %.0f ms: braking to a stop (%.3f s)", self.config.stale_after_s * 1e3,
-                 self._stop_duration)
+        if not self._fault:
+            log.info("no fresh target for %.0f ms: braking to a stop (%.3f s)", self.config.stale_after_s * 1e3,
+                     self._stop_duration)
 
     def _stop_step(self) -> None:
         """Follow the brake of the state at the stop's start, evaluated at k*dt (no drift)."""

@@ -22,6 +22,8 @@ SERVICE_MODULES = {
     "retarget": "services.retarget",
     "smooth": "services.smooth",
     "recorder": "services.recorder",
+    "sim": "services.sim",
+    "ros2": "services.ros2.bridge",
 }
 
 
@@ -155,4 +157,5 @@ def register(app: typer.Typer) -> None:
         if scene_id not in prof.scene_ids():
             _fail(f"--scene {scene_id!r}: not a scene of {profile} ({prof.scene_ids()[:8]})")
         matched = publish_intent(prof, scene_id, text, wait)
-        typer.echo(f"intent {text!r} → scene {scene_id}" + ("" if matched else " (no forecast worker was listening)"))
+        typer.echo(f"intent {text!r} → scene {scene_id}"
+                   + ("" if matched else " (no forecast worker is up; the router keeps it for the next one)"))

@@ -1,0 +1,164 @@
+"""The simulated robot: MuJoCo model from the real URDFs, the sim service over real zenoh, and the
+closed loop (smoother feedback, restart after SIGKILL under the launcher)."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from helpers import Probe, spawn_service, wait_until, write_profile
+from protocol import keys
+from protocol.codec import encode
+from protocol.messages import JointCommand, JointTarget
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _robot(name: str):
+    from echo_model.robots.registry import get_robot
+    from echo_model.robots.search_path import UrdfNotFoundError
+
+    try:
+        return get_robot(name)
+    except UrdfNotFoundError as exc:
+        pytest.skip(f"{name} URDF not found: {exc}")
+
+
+@pytest.mark.parametrize("name", ["tiago_dual", "jvrc1"])
+def test_mujoco_model_from_the_urdf_tracks_holds_and_limits_effort(name):
+    from echo_model.robots.mujoco_model import SimRobot
+
+    robot = _robot(name)
+    sim = SimRobot(robot)
+    assert sim.joint_names == robot.joint_names and set(robot.joint_names) <= set(sim.all_joints)
+    start = sim.positions()
+    goal = np.clip(start + 0.2, robot.lower, robot.upper)
+    sim.command(goal)
+    sim.step(int(1.5 / sim.timestep_s))
+    np.testing.assert_allclose(sim.positions(), goal, atol=2e-3)
+    sim.hold()
+    sim.step(int(0.5 / sim.timestep_s))
+    np.testing.assert_allclose(sim.positions(), goal, atol=1e-3)  # gravity-compensated: holds
+    # a command far away saturates the actuators at their URDF effort limits, never beyond
+    sim.command(np.clip(goal + 2.0, robot.lower, robot.upper))
+    sim.step(5)
+    assert (np.abs(sim.efforts()) <= sim.effort_limit * (1 + 1e-9)).all()
+    assert np.isclose(np.abs(sim.efforts()), sim.effort_limit).any()
+
+
+def test_sim_service_applies_commands_publishes_state_rejects_bad_ones(tmp_path, namespace, zenoh_port):
+    robot = _robot("tiago_dual")
+    profile = write_profile(tmp_path, namespace, zenoh_port, {"router": {}, "sim": {"rate_hz": 100}})
+    router = spawn_service("router", profile, tmp_path)
+    sim = spawn_service("sim", profile, tmp_path)
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    try:
+        states = probe.collect(keys.robot_state(namespace, "tiago_dual"))
+        stats = probe.collect(keys.stats(namespace, "sim"))
+        wait_until(lambda: len(states) > 5 or not sim.alive(), 60, what="first states")
+        assert sim.alive(), sim.log()
+        names = list(robot.joint_names)
+        goal = np.clip(np.array(states[-1][1].positions, np.float64) + 0.1, robot.lower, robot.upper).astype(np.float32)
+        key = keys.robot_command(namespace, "tiago_dual")
+        z = np.zeros(len(names), np.float32)
+        cmd = JointCommand("tiago_dual", names, goal, z, z, time.time_ns(), 0, 7)
+        probe.put(key, cmd)
+        wait_until(lambda: np.abs(states[-1][1].positions - goal).max() < 2e-3, 10, what="state reaches the command")
+        last = states[-1][1]
+        assert last.command_seq == 7 and last.source == "sim" and last.joint_names == names
+        assert last.velocities is not None and last.efforts is not None
+        # another robot's joints: rejected, counted, the robot keeps the good command
+        probe.put(key, JointCommand("tiago_dual", ["a", "b"], [0, 0], [0, 0], [0, 0], time.time_ns(), 0, 8))
+        probe.session.put(key, encode(cmd)[:-3] + b"\xff\xff\xff")  # garbage
+        wait_until(lambda: stats and stats[-1][1].counters.get("rejected_command.joint_names") == 1
+                   and stats[-1][1].counters.get("rejected.command", 0) >= 1, 10, what="rejections counted")
+        assert np.abs(states[-1][1].positions - goal).max() < 2e-3 and states[-1][1].command_seq == 7
+        # a restarted smoother asks the command key for the command the robot holds
+        from services.smooth import last_command
+
+        held = last_command(probe.session, key, 2.0)
+        assert held is not None and held.seq == 7 and held == cmd
+        stamps = [m.stamp_ns for _, m, _ in states[-50:]]
+        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
+        assert rate > 70, f"state at {rate:.0f} Hz, expected ~100"
+    finally:
+        probe.close()
+        rc = sim.stop()
+        router.stop()
+    log = sim.log_path.read_text()
+    assert rc == 0, log
+    assert "rejected: joint_names: unknown ['a', 'b']" in log
+
+
+def _trajectory(names, lower, upper, t0_ns: int, t_ns: int, fps: float = 30.0, horizon: int = 45) -> np.ndarray:
+    """A smooth 0.25 Hz sweep through the middle of every joint's range, sampled over the horizon."""
+    mid, amp = (lower + upper) / 2, 0.25 * (upper - lower)
+    t = (t_ns - t0_ns) / 1e9 + np.arange(horizon) / fps
+    return (mid + amp * np.sin(2 * np.pi * 0.25 * t)[:, None]).astype(np.float32)
+
+
+def test_smoother_killed_under_launch_continues_from_the_robot_without_a_jump(tmp_path, namespace, zenoh_port):
+    """SIGKILL the smoother mid-motion; the launcher restarts it; the new one starts from the
+    simulated robot's measured state, so no command step exceeds velocity limit x period."""
+    from echo_model.robots.smoothing import JointLimits
+    from services.launch import Launcher
+
+    robot = _robot("tiago_dual")
+    lim = JointLimits.from_robot(robot)
+    rate = 100
+    profile = write_profile(tmp_path, namespace, zenoh_port, {
+        "router": {}, "sim": {"rate_hz": rate}, "smooth": {"rate_hz": rate, "stale_after_ms": 300}}, name="p.yaml")
+    launcher = Launcher(profile, out=io.StringIO())
+    runner = threading.Thread(target=launcher.run, daemon=True)
+    runner.start()
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    stop = threading.Event()
+    names = list(robot.joint_names)
+    try:
+        commands = probe.collect(keys.robot_command(namespace, "tiago_dual"))
+        wait_until(lambda: launcher.health().get("smooth") and launcher.health().get("sim"), 90, what="services up")
+        pub = probe.session.declare_publisher(keys.robot_target(namespace, "tiago_dual"))
+        t0 = time.time_ns()
+
+        def feed() -> None:  # 30 Hz targets over the whole test, as the retargeter sends them
+            while not stop.is_set():
+                now = time.time_ns()
+                pub.put(encode(JointTarget("tiago_dual", "s0", "p1", names, 30.0,
+                                           _trajectory(names, lim.lower, lim.upper, t0, now), now, now)))
+                time.sleep(1 / 30)
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        wait_until(lambda: sum(not m.stopping for _, m, _ in commands) > rate, 30, what="tracking")
+        smooth = next(c for c in launcher.children if c.name == "smooth")
+        old_pid = smooth.proc.pid
+        n_before = len(commands)
+        os.kill(old_pid, signal.SIGKILL)
+        wait_until(lambda: smooth.proc.pid != old_pid, 10, what="respawn")
+        wait_until(lambda: len(commands) > n_before + 2 * rate and not commands[-1][1].stopping, 90,
+                   what="commands from the restarted smoother, tracking again")
+        got = [m for _, m, _ in commands]
+    finally:
+        stop.set()
+        launcher.stop()
+        runner.join(30)
+        probe.close()
+    assert smooth.exits[0] == -signal.SIGKILL and smooth.restarts >= 1
+    period = 1.0 / rate
+    P = np.array([m.positions for m in got], dtype=np.float64)
+    steps = np.abs(np.diff(P, axis=0))
+    bound = lim.max_velocity * period
+    worst = steps / bound
+    gap = n_before - 1 + int(np.argmax(np.abs(np.diff(P[n_before - 1:n_before + 1], axis=0)).max(axis=1)))
+    seq_jump = [i for i in range(1, len(got)) if got[i].seq != got[i - 1].seq + 1]
+    assert seq_jump == [] or all(got[i].seq > got[i - 1].seq for i in seq_jump), "seq restarted from zero"
+    print(f"{len(got)} commands, restart at #{n_before}; worst step / (v_max x period) = {worst.max():.3f} "
+          f"(across the restart {worst[n_before - 1].max():.4f}), joint {names[int(worst.max(axis=0).argmax())]}")
+    assert (steps <= bound * (1 + 1e-3) + 1e-6).all(), \
+        f"step {steps.max():.4f} over the bound at command {int(worst.max(axis=1).argmax())} (restart at {gap})"
