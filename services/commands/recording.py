@@ -1,4 +1,4 @@
-"""``echo-hri replay``, ``echo-hri recover``, ``echo-hri monitor``: the recordings area's commands.
+"""``echo-hri replay``, ``recover``, ``recordings``, ``monitor``: the recordings area's commands.
 
 zenoh and the services are imported inside the commands so ``--help`` stays instant.
 """
@@ -33,6 +33,26 @@ def _profile(path: Optional[str], overrides: list[str]):
 
 
 def register(app: typer.Typer) -> None:
+    @app.command()
+    def recordings(
+        paths: list[Path] = typer.Argument(None, help="Recording files or directories (default: recordings/)."),
+        gap: float = typer.Option(0.5, "--gap", min=0.0, help="Report receive-time gaps longer than this (s)."),
+        json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the summaries as JSON here."),
+    ) -> None:
+        """List recordings: duration, topics, message counts, missing messages and gaps."""
+        import json
+
+        from services.recordings import find_recordings, format_table, summarize
+
+        files = find_recordings(list(paths or [Path("recordings")]))
+        if not files:
+            typer.echo("no recordings found")
+            return
+        summaries = [summarize(f, gap) for f in files]
+        typer.echo(format_table(summaries))
+        if json_out is not None:
+            json_out.write_text(json.dumps([s.to_json() for s in summaries], indent=1))
+
     @app.command()
     def replay(
         file: Path = typer.Argument(..., help="Recording to publish (a truncated one plays what is readable)."),
