@@ -27,7 +27,7 @@ def test_demo_profile_shape():
     assert p.zenoh.mode == "peer" and p.zenoh.listen == ["tcp/127.0.0.1:0"]
     assert [s.persons for s in p.scenes] == [["p0", "p1"]]
     assert (p.robot.name, p.robot.stands_in_for) == ("tiago_dual", "p1")
-    assert {c.kind for c in p.services.values()} == {"router", "ingest", "forecast", "retarget", "smooth", "recorder"}
+    assert {c.kind for c in p.services.values()} == {"router", "ingest", "forecast", "retarget", "smooth", "sim", "recorder"}
     assert p.services["smooth"].rate_hz == 200.0 and p.services["smooth"].stale_after_ms == 300.0
     assert p.service_endpoints() == ["tcp/127.0.0.1:7447"]
 
