@@ -37,11 +37,35 @@ def recording(tmp_path_factory):
     return path, info
 
 
-def _colour_pixels(img: np.ndarray, bgr, tol: int = 40) -> int:
+def _band(img: np.ndarray) -> tuple[int, int]:
+    """Rows of the figure area for this frame size (between the captions and the legend)."""
+    h, w = img.shape[:2]
+    r = _band.cache.get((w, h))
+    return r if r is not None else (int(0.25 * h), int(0.8 * h))
+
+
+_band.cache = {}
+
+
+def _mask(img: np.ndarray, colours, tol: int = 30, band: tuple[int, int] | None = None) -> np.ndarray:
+    """Pixels near any of `colours`, inside the figure band (False elsewhere)."""
+    top, bottom = band or _band(img)
+    near = np.zeros(img.shape[:2], dtype=bool)
+    for c in colours:
+        near |= np.abs(img.astype(int) - np.array(c)).max(axis=2) < tol
+    near[:top] = False
+    near[bottom:] = False
+    return near
+
+
+def _colour_pixels(img: np.ndarray, bgr, tol: int = 40, band: tuple[int, int] | None = None) -> int:
     """Pixels near a colour in the drawing area (not the caption lines on top nor the legend below)."""
-    h = img.shape[0]
-    area = img[int(0.2 * h): h - 30]
-    return int((np.abs(area.astype(int) - np.array(bgr)).max(axis=2) < tol).sum())
+    return int(_mask(img, [bgr], tol, band).sum())
+
+
+def _observed(slot: int) -> list:
+    obs = draw.person_colours(slot)[0]
+    return [obs, draw.right_side(obs)]
 
 
 def _read_mp4(path) -> list[np.ndarray]:
@@ -91,14 +115,95 @@ def test_gif_frames_follow_fps(recording, tmp_path):
 def test_forecast_is_drawn_in_its_own_colour(recording):
     path, _ = recording
     r = Renderer(load_timeline(path), RenderOptions(width=480, height=270, robot=""))
+    band = tuple(int(v) for v in r.band)
     t = int(r.frame_times(30.0)[30])
     img = r.draw(t, 30, 60)
-    cyan = draw.person_colours(0)[1]
-    assert _colour_pixels(img, cyan, tol=30) > 30
+    cyan = [draw.fade(draw.person_colours(0)[1], a) for a in (1.0, 0.65)]
+    assert _mask(img, cyan, tol=20, band=band).sum() > 30
     # without forecasts in the timeline no forecast colour appears
     r.scene.forecasts.times.clear()
     r.scene.forecasts.items.clear()
-    assert _colour_pixels(r.draw(t, 30, 60), cyan, tol=30) == 0
+    assert _mask(r.draw(t, 30, 60), cyan, tol=20, band=band).sum() == 0
+
+
+def _gif_frames(path) -> list[np.ndarray]:
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as im:
+        return [np.asarray(f.convert("RGB"))[:, :, ::-1].copy() for f in ImageSequence.Iterator(im)]
+
+
+def test_figures_fill_the_frame_and_robot_stands_beside(recording, tmp_path):
+    """Both people (and the robot, when drawn) are >= 40 % of the frame height in every frame."""
+    path, _ = recording
+    out = tmp_path / "tall.gif"
+    opts = RenderOptions(width=480, height=270, fps=10.0)
+    render(path, out, opts)
+    r = Renderer(load_timeline(path), opts)
+    band = (int(r.band[0]), int(np.ceil(r.band[1])))
+    frames = _gif_frames(out)
+    assert len(frames) == 20
+    for f in frames:
+        for slot in (0, 1):
+            rows = np.flatnonzero(_mask(f, _observed(slot), band=band).any(axis=1))
+            assert len(rows), f"person {slot} not drawn"
+            assert rows.max() - rows.min() + 1 >= 0.4 * f.shape[0], f"person {slot}: {rows.max() - rows.min() + 1} px tall"
+    if r.robot_fig is not None:  # beside p1, not on top of them: their columns barely overlap
+        f = frames[10]
+        person = np.flatnonzero(_mask(f, _observed(1), band=band).any(axis=0))
+        robot = np.flatnonzero(_mask(f, [draw.ROBOT, draw.right_side(draw.ROBOT)], tol=25, band=band).any(axis=0))
+        assert len(robot) > 5
+        overlap = len(np.intersect1d(person, robot))
+        assert overlap <= 0.2 * min(len(person), len(robot)), (overlap, len(person), len(robot))
+
+
+def test_forecast_never_hides_the_observed_pose(recording):
+    path, _ = recording
+    tl = load_timeline(path)
+    r = Renderer(tl, RenderOptions(width=480, height=270, robot=""))
+    band = (int(r.band[0]), int(np.ceil(r.band[1])))
+    times = r.frame_times(30.0)
+    with_fc = [r.draw(int(t), i, len(times)) for i, t in enumerate(times[10::10])]
+    r.scene.forecasts.times.clear()
+    r.scene.forecasts.items.clear()
+    without = [r.draw(int(t), i, len(times)) for i, t in enumerate(times[10::10])]
+    for a, b in zip(with_fc, without):
+        ghosts = 0
+        for slot in (0, 1):
+            seen_alone = _mask(b, _observed(slot), band=band)
+            seen_with = _mask(a, _observed(slot), band=band)
+            ghost = _mask(a, [draw.fade(draw.person_colours(slot)[1], x) for x in (1.0, 0.65)], tol=20, band=band)
+            assert seen_alone.sum() > 50
+            ghosts += ghost.sum()
+            # every observed pixel stays observed with the forecast drawn; no ghost pixel lies on one
+            assert (seen_with & seen_alone).sum() >= 0.99 * seen_alone.sum()
+            assert (ghost & seen_alone).sum() <= 0.01 * seen_alone.sum()
+        assert ghosts > 20, "the forecast is drawn"
+
+
+def test_ten_second_gif_at_480_px_is_small(tmp_path):
+    path = tmp_path / "ten.mcap"
+    write_demo_recording(path, seconds=10.0)
+    out = tmp_path / "ten.gif"
+    rep = render(path, out, RenderOptions(width=480, height=270))
+    assert rep.frames == 150 and rep.fps == 15.0
+    assert out.stat().st_size == rep.size_bytes <= 3_000_000, rep.size_bytes
+
+
+def test_ground_truth_overlay_and_error(recording):
+    path, _ = recording
+    r = Renderer(load_timeline(path), RenderOptions(width=480, height=270, robot="", truth=True))
+    band = (int(r.band[0]), int(np.ceil(r.band[1])))
+    times = r.frame_times(30.0)
+    early = r.draw(int(times[5]), 5, len(times))
+    assert _mask(early, [draw.TRUTH, draw.fade(draw.TRUTH, 0.65)], tol=15, band=band).sum() > 20, "ground truth drawn"
+    # constant-velocity forecasts of a walk with a rising hand: small but not zero error
+    errs = {k: np.mean(v) for k, v in r.errors.items()}
+    assert set(errs) <= {0.5, 1.0, 1.5} and 0.5 in errs
+    assert all(0.0 <= e < 0.2 for e in errs.values()) and errs[1.5] > errs[0.5]
+    r.errors.clear()
+    r.draw(int(times[-1]), len(times) - 1, len(times))  # its future is past the end of the recording
+    assert not r.errors
 
 
 def test_stale_person_is_not_drawn(tmp_path):

@@ -145,3 +145,24 @@ def base_pose(observed: dict[str, np.ndarray], person: str | None, fallback_cent
     centre = np.mean(others, axis=0) if others else np.asarray(fallback_centre, dtype=np.float64)
     pos = np.array([centre[0] + 1.2, 0.0, centre[2]])
     return pos, facing(pos, centre)
+
+
+BESIDE_M = 0.9  # how far beside the person it replaces the renderer draws the robot
+
+
+def beside_pose(observed: dict[str, np.ndarray], person: str | None, fallback_centre: np.ndarray,
+                gap_m: float = BESIDE_M) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`base_pose`, but `gap_m` beside the person, on the side away from the others.
+
+    For a video: robot and person side by side, turned the same way, so their poses can be
+    compared at a glance instead of one figure hiding the other.
+    """
+    pos, rot = base_pose(observed, person, fallback_centre)
+    if person is None or person not in observed:
+        return pos, rot
+    others = [np.asarray(p)[J["pelvis"]] for pid, p in observed.items() if pid != person]
+    away = pos - np.mean(others, axis=0) if others else rot[:, 0].copy()
+    away[1] = 0.0
+    if np.linalg.norm(away) < 1e-6:
+        away = rot[:, 0].copy()
+    return pos + gap_m * away / np.linalg.norm(away), rot

@@ -21,6 +21,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from echo_model.progress import QUIET, Progress
 from echo_model.recording_io import RecordingError, ScanReport, scan
 from protocol import keys
 from protocol.codec import MESSAGE_ENCODING, decode_key
@@ -68,12 +69,13 @@ class Pose:
     joints: np.ndarray  # (22, 3)
     valid: np.ndarray  # (22,) bool
     seq: int
+    source: str = ""  # ingest tags looped playback "<spec>#<clip>": a change is a jump, not motion
 
 
 def skeleton_to_pose(msg: SkeletonFrame) -> Pose:
     layout = get_layout(msg.layout)
     joints, valid = layout.convert(msg.joints, msg.valid)
-    return Pose(joints=joints, valid=valid, seq=msg.seq)
+    return Pose(joints=joints, valid=valid, seq=msg.seq, source=msg.source)
 
 
 @dataclass
@@ -148,14 +150,36 @@ class Timeline:
         return self.scenes[name]
 
 
-def load_timeline(path: str | Path) -> Timeline:
+def message_count(path: str | Path) -> int | None:
+    """Messages in a complete recording, from its summary statistics (None when it has none)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+        return int(summary.statistics.message_count) if summary and summary.statistics else None
+    except Exception:  # noqa: BLE001 - truncated/odd files have no usable summary: no total, that is all
+        return None
+
+
+def load_timeline(path: str | Path, progress: Progress = QUIET) -> Timeline:
     """Decode every ECHO-HRI message of a recording into per-scene and per-robot tracks."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: no such recording")
     tl = Timeline(path=str(path))
     report = ScanReport(path=str(path))
+    with progress(f"reading {path.name}", total=message_count(path) if progress.enabled else None, unit="msg") as bar:
+        _decode_into(tl, path, report, bar)
+    tl.report = report
+    if not report.complete:
+        log.warning("%s", report.summary())
+    return tl
+
+
+def _decode_into(tl: Timeline, path: Path, report: ScanReport, bar) -> None:
     for rec in scan(path, report=report):
+        bar.update()
         if rec.message_encoding != MESSAGE_ENCODING:
             tl.ignored[rec.topic] += 1
             continue
@@ -184,7 +208,3 @@ def load_timeline(path: str | Path) -> Timeline:
             tl.robots.setdefault(msg.robot, RobotTimeline(msg.robot)).states.add(msg.stamp_ns, msg)
         else:
             tl.ignored[rec.topic] += 1
-    tl.report = report
-    if not report.complete:
-        log.warning("%s", report.summary())
-    return tl

@@ -31,39 +31,48 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "-o", "--out", help="Output video: .mp4 (H.264) or .gif."),
         scene: Optional[str] = typer.Option(None, "--scene", help="Scene to show (default: the first with people)."),
         fps: Optional[float] = typer.Option(None, "--fps", min=0.1, help="Output frame rate (default 30 mp4, 15 gif)."),
-        size: str = typer.Option("960x540", "--size", help="Frame size WIDTHxHEIGHT."),
+        size: Optional[str] = typer.Option(None, "--size", help="Frame size WIDTHxHEIGHT (default 960x540 mp4, "
+                                           "480x270 gif)."),
+        truth: bool = typer.Option(False, "--truth", help="Overlay the recorded future (ground truth) of each "
+                                   "forecast and print its error per frame."),
         robot: Optional[str] = typer.Option(None, "--robot", help="Robot to draw (default: the recording's)."),
         no_robot: bool = typer.Option(False, "--no-robot", help="Do not draw the robot."),
         robot_person: Optional[str] = typer.Option(None, "--robot-person", help="Person the robot stands in for "
                                                    "(default: the person of its JointTargets)."),
         robot_path: Optional[Path] = typer.Option(None, "--robot-path", help="Extra URDF search folder."),
-        azimuth: float = typer.Option(25.0, "--azimuth", help="Camera azimuth, degrees (0 = from +z)."),
-        elevation: float = typer.Option(18.0, "--elevation", help="Camera elevation, degrees."),
+        azimuth: float = typer.Option(25.0, "--azimuth", help="Camera turn from square-on to the line between "
+                                      "the people, degrees."),
+        elevation: float = typer.Option(8.0, "--elevation", help="Camera tilt down, degrees."),
         max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="Stop after N frames."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Render skeletons, forecasts, robot, time and intent of a recording to a video."""
         import torch
 
+        from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
         from echo_model.viz.render import RenderOptions, render as render_file
         from echo_model.viz.timeline import TimelineError
         from echo_model.viz.video import VideoError
 
         torch.set_num_threads(1)
-        width, height = _size(size)
+        width, height = _size(size or ("480x270" if out.suffix.lower() == ".gif" else "960x540"))
         opts = RenderOptions(
             fps=fps, width=width, height=height, scene=scene, robot="" if no_robot else robot,
             robot_person=robot_person, robot_search_path=robot_path, azimuth_deg=azimuth,
-            elevation_deg=elevation, max_frames=max_frames,
+            elevation_deg=elevation, max_frames=max_frames, truth=truth,
         )
         try:
-            report = render_file(file, out, opts)
+            report = render_file(file, out, opts, progress=Progress(quiet=quiet))
         except (RecordingError, TimelineError, VideoError) as exc:
             typer.echo(f"render: {exc}", err=True)
             raise typer.Exit(2) from None
         typer.echo(f"{report.path}: {report.frames} frames, {report.duration_s:.2f} s at {report.fps:g} fps, "
-                   f"scene {report.scene}, persons {', '.join(report.persons) or '-'}, "
-                   f"{report.forecasts_shown} forecasts, robot {report.robot or '-'}")
+                   f"{width}x{height}, {report.size_bytes / 1e6:.1f} MB; scene {report.scene}, persons "
+                   f"{', '.join(report.persons) or '-'}, {report.forecasts_shown} forecasts, robot {report.robot or '-'}")
+        if report.mean_error_mm:
+            typer.echo("forecast error vs the recorded future (mean over frames): " + ", ".join(
+                f"+{k:g} s {v:.0f} mm" for k, v in report.mean_error_mm.items()))
         for note in report.notes:
             typer.echo(f"note: {note}")
 
