@@ -1,8 +1,10 @@
 """Runtime forecaster: what the live forecast service calls, batched over scenes.
 
 Loads a checkpoint once, keeps the model in eval mode under ``torch.inference_mode`` and
-caches intent embeddings per distinct text, so a 30 Hz call costs one network forward and
-no sentence encoding (only the first sight of a new intent text pays ~10 ms).
+caches intent embeddings per distinct text (bounded, ``INTENT_CACHE``), so a 30 Hz call costs
+one network forward and no sentence encoding. ``warm_up`` loads the sentence encoder (seconds)
+before a service declares itself up; ``prepare_intent`` encodes a new text (~15 ms) on whatever
+thread calls it, so the thread running ``predict`` never waits for it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from echo_model import checkpoint as ckpt_io
 from echo_model.text import TEXT_DIM, TextEncoder, normalise
 
 log = logging.getLogger("echo_model.forecaster")
+INTENT_CACHE = 1024  # distinct intent texts whose embeddings are kept
 
 
 class Forecaster:
@@ -35,7 +38,7 @@ class Forecaster:
         self.num_joints = int(cfg.num_joints)
         name = Path(source).stem if source else ckpt.kind
         self.model_id = f"{ckpt.kind}:{name}@{ckpt.code_version}"
-        self._text = TextEncoder(device=device)
+        self._text = TextEncoder(device=device, max_cache=INTENT_CACHE)
         self._uses_text = bool(getattr(cfg, "use_text", False))
         self._zero = torch.zeros(TEXT_DIM, device=device)
 
@@ -46,6 +49,25 @@ class Forecaster:
         ckpt = ckpt_io.load(path)
         log.info("loaded %s (%s, %d+%d frames at %g fps)", path, ckpt.kind, ckpt.config.observe, ckpt.config.horizon, ckpt.fps)
         return cls(ckpt, device=device, source=str(path))
+
+    @property
+    def uses_text(self) -> bool:
+        """Whether intents change this model's forecasts (else they are ignored, not encoded)."""
+        return self._uses_text
+
+    def warm_up(self) -> None:
+        """Load the sentence encoder (if the model uses text) and run one forward, so neither the
+        first intent nor the first frame pays a load."""
+        if self._uses_text:
+            self._text.load()
+        obs = np.zeros((1, 2, self.observe_frames, self.num_joints, 3), np.float32)
+        self.predict(obs, ["warm up"] if self._uses_text else None)
+
+    def prepare_intent(self, text: str | None) -> None:
+        """Have the embedding of ``text`` cached (thread-safe; a no-op for text-free models)."""
+        key = normalise(text)
+        if self._uses_text and key is not None:
+            self._text.embed(key)
 
     def _intent_batch(self, intents: list[str | None]) -> tuple[torch.Tensor, torch.Tensor]:
         keys = [normalise(t) for t in intents]

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
+from collections import OrderedDict
 from pathlib import Path
 
 import torch
@@ -40,12 +42,25 @@ def normalise(text: str | None) -> str | None:
 
 
 class TextEncoder:
-    """Encodes texts to (N, 384) float32 tensors; loads the model on first use, caches results."""
+    """Encodes texts to (N, 384) float32 tensors; loads the model on first use, caches results.
 
-    def __init__(self, device: str = "cpu") -> None:
+    ``max_cache`` bounds the cache (least recently used texts go first): a live forecaster fed
+    free text by people must not grow without end. Thread-safe, so a service can encode a new
+    intent on a worker thread while the model thread reads cached ones.
+    """
+
+    def __init__(self, device: str = "cpu", max_cache: int | None = None) -> None:
         self.device = device
+        self.max_cache = max_cache
         self._model = None
-        self._cache: dict[str, torch.Tensor] = {}
+        self._cache: OrderedDict[str, torch.Tensor] = OrderedDict()
+        self._lock = threading.RLock()
+
+    def load(self) -> None:
+        """Load the sentence model now (seconds) and run it once, so the first real text pays
+        only its encoding."""
+        with torch.inference_mode():
+            self._load().encode(["warm up"], convert_to_tensor=True, show_progress_bar=False)
 
     def _load(self):
         if self._model is None:
@@ -63,34 +78,50 @@ class TextEncoder:
     def cache_size(self) -> int:
         return len(self._cache)
 
+    def cached(self, text: str | None) -> bool:
+        key = normalise(text)
+        return key is not None and key in self._cache
+
     def embed(self, text: str) -> torch.Tensor:
         """(384,) embedding of one non-empty text (cached)."""
         key = normalise(text)
         if key is None:
             raise ValueError("text encoder: empty text has no embedding (use None for 'no intent')")
-        hit = self._cache.get(key)
-        if hit is None:
-            self.prefetch([key])
-            hit = self._cache[key]
-        return hit
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        return self._encode([key])[key]
 
     def prefetch(self, texts: list[str]) -> None:
         """Encode every not-yet-cached text in one batch."""
-        todo = sorted({k for k in (normalise(t) for t in texts) if k is not None and k not in self._cache})
-        if not todo:
-            return
-        with torch.inference_mode():
-            emb = self._load().encode(todo, convert_to_tensor=True, show_progress_bar=False, batch_size=64)
+        with self._lock:
+            todo = sorted({k for k in (normalise(t) for t in texts) if k is not None and k not in self._cache})
+        if todo:
+            self._encode(todo)
+
+    def _encode(self, todo: list[str]) -> dict[str, torch.Tensor]:
+        with self._lock:
+            model = self._load()
+        with torch.inference_mode():  # outside the lock: readers of cached texts never wait
+            emb = model.encode(todo, convert_to_tensor=True, show_progress_bar=False, batch_size=64)
         emb = emb.detach().to("cpu", torch.float32).clone()
-        for key, row in zip(todo, emb):
-            self._cache[key] = row.to(self.device)
+        out = {key: row.to(self.device) for key, row in zip(todo, emb)}
+        with self._lock:
+            for key, row in out.items():
+                self._cache[key] = row
+                self._cache.move_to_end(key)
+            while self.max_cache is not None and len(self._cache) > self.max_cache:
+                self._cache.popitem(last=False)
+        return out
 
     def batch(self, texts: list[str | None]) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 384) embeddings (zeros where no intent) and the (N,) has_text mask."""
         self.prefetch([t for t in texts if t is not None])
         zero = torch.zeros(TEXT_DIM, device=self.device)
         keys = [normalise(t) for t in texts]
-        emb = torch.stack([self._cache[k] if k is not None else zero for k in keys]) if keys else torch.zeros(0, TEXT_DIM)
+        emb = torch.stack([self.embed(k) if k is not None else zero for k in keys]) if keys else torch.zeros(0, TEXT_DIM)
         has = torch.tensor([k is not None for k in keys], dtype=torch.bool, device=self.device)
         return emb, has
 

@@ -6,7 +6,9 @@ into one ``Forecaster.predict`` call per person count (waiting up to ``batch_win
 other live scenes' frames of the same tick) (two-person scenes together, single-person
 scenes together). A person is active while their latest frame is within ``stale_after_ms`` of the
 scene's newest; with only one active person the scene is forecast in single-person mode.
-The latest Intent of a scene conditions every following forecast of that scene.
+The latest Intent of a scene conditions every following forecast of that scene once its text is
+encoded (``services.intents``: off the loop thread, so forecasting never pauses for it); the
+sentence encoder is loaded and the latched intents fetched before the worker declares itself up.
 
 Several forecast workers split the scenes with their ``scenes`` selector (``shard k/n``, a list),
 so adding a worker (or a host) adds capacity.
@@ -273,6 +275,7 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
 
     from protocol import keys
     from protocol.messages import Forecast
+    from services.intents import IntentConditioner
     from services.runtime import Service
 
     cfg = profile.service(name)
@@ -283,8 +286,9 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
     forecaster = load_forecaster(cfg)  # before the session: a bad checkpoint fails fast
     sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms,
                       cfg.max_future_ms, cfg.failover_ms)
+    forecaster.warm_up()  # the sentence encoder loads now, not at the first intent
     svc = Service(name, profile)
-    svc.start()
+    svc.start(healthy=False)
     svc.log.info("forecasting %d scene(s) %s with %s (%d→%d frames at %g fps)", len(scenes),
                  [s.id for s in scenes][:8], forecaster.model_id, forecaster.observe_frames,
                  forecaster.horizon_frames, forecaster.fps)
@@ -311,10 +315,6 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
                           if why == "other_source" else why)
                 svc.log.warning("skeleton %s/%s dropped: %s (further ones counted in dropped.%s)", frame.scene,
                                 frame.person, detail, why)
-
-    def on_intent(intent: Any) -> None:
-        if sched.set_intent(intent.scene, intent.text):
-            svc.log.info("scene %s: intent %r", intent.scene, intent.text)
 
     held = [False]
     warned: set[tuple[str, str, str, str]] = set()
@@ -344,12 +344,17 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         held[0] = False
         flush()
 
+    intents = IntentConditioner(svc, forecaster, sched.set_intent)
     for scene in scenes:
         svc.subscribe(keys.all_skeletons(svc.ns, scene.id), on_skeleton)
-        svc.subscribe(keys.intent(svc.ns, scene.id), on_intent)
+        svc.subscribe(keys.intent(svc.ns, scene.id), intents.on_intent)
+    svc.latch(keys.all_intents(svc.ns))
+    intents.restore([s.id for s in scenes])
+    svc.declare_healthy()
     svc.after_drain(flush)
     svc.every(max(sched.grace_s / 2, 0.005), flush)  # scenes waiting out the grace period
     try:
         svc.run(duration_s)
     finally:
+        intents.close()
         svc.close()

@@ -377,6 +377,7 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
     if recording is not None and recording.is_file():
         _link_latest(recording, profile.namespace)
     report["accuracy"] = _accuracy(recording)
+    report["tracking"] = _tracking(recording, profile)
     out.write(format_summary(report) + "\n")
     out.flush()
     return report
@@ -406,6 +407,33 @@ def _accuracy(recording: Path | None) -> dict[str, Any] | str:
         return f"accuracy not measured: {exc}"
 
 
+def _tracking(recording: Path | None, profile: Profile) -> dict[str, Any] | None:
+    """Tracking error per joint group and capture -> joint state latency from the recorded
+    ``.../state`` (echo_model.robots.tracking); None without a recorded robot state."""
+    if recording is None or not recording.is_file() or profile.robot is None:
+        return None
+    from echo_model.robots.registry import default_registry
+    from echo_model.robots.tracking import recording_tracking
+
+    try:
+        return recording_tracking(recording, default_registry().config(profile.robot.name).joint_groups())
+    except Exception as exc:  # a broken recording must not hide the rest of the summary
+        log.warning("tracking error not measured: %s", exc)
+        return None
+
+
+def format_tracking(tr: dict[str, Any]) -> list[str]:
+    lines = [f"robot tracking ({tr['pairs']} measured states paired with their command), |measured - commanded| "
+             "max over each group's joints, mrad (mm for prismatic):"]
+    for group, s in tr["groups"].items():
+        lines.append(f"  {group:<22} p50 {s['p50'] * 1e3:7.2f}  p99 {s['p99'] * 1e3:7.2f}  max {s['max'] * 1e3:7.2f}")
+    lat = tr.get("capture_to_state_ms")
+    if lat:
+        lines.append(f"capture -> joint state ms: p50 {lat['p50']:.2f}  p99 {lat['p99']:.2f}  max {lat['max']:.2f}"
+                     f"  ({lat['count']} captures)")
+    return lines
+
+
 def format_summary(report: dict[str, Any]) -> str:
     def ms(v: Any) -> str:
         return f"{'-':>8}" if v is None else f"{v:8.2f}"
@@ -429,12 +457,15 @@ def format_summary(report: dict[str, Any]) -> str:
             lines.append(f"  {method:<18} " + " ".join("-" if v is None else f"{v:7.1f}" for v in errs["JPE"]))
     elif acc:
         lines.append(str(acc))
+    if report.get("tracking"):
+        lines += format_tracking(report["tracking"])
     return "\n".join(lines)
 
 
 def publish_intent(profile: Profile, scene: str, text: str, wait_s: float = 2.0, source: str = "cli") -> bool:
-    """Publish one Intent; waits up to ``wait_s`` for a subscriber so it is not lost. Returns
-    whether one was there."""
+    """Publish one Intent; waits up to ``wait_s`` for a subscriber (a forecast worker or the
+    router, which latches it for workers that start later). Returns whether a forecast worker
+    of the profile is up to use it now."""
     from protocol import keys
     from protocol.codec import encode
     from protocol.messages import Intent
@@ -446,10 +477,15 @@ def publish_intent(profile: Profile, scene: str, text: str, wait_s: float = 2.0,
         deadline = time.monotonic() + wait_s
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.02)
-        matched = bool(pub.matching_status.matching)
+        if not pub.matching_status.matching:
+            log.warning("nobody (no router, no forecast worker) subscribes to %s: the intent is lost",
+                        keys.intent(profile.namespace, scene))
         pub.put(encode(Intent(scene=scene, text=text, issued_time_ns=time.time_ns(), source=source)))
+        workers = [n for n, c in profile.services.items() if c.kind == "forecast"]
+        up = any(r.ok is not None for n in workers
+                 for r in session.liveliness().get(keys.health(profile.namespace, n), timeout=0.5))
         time.sleep(0.1)  # let the sample leave before the session closes
         pub.undeclare()
-        return matched
+        return up
     finally:
         session.close()

@@ -278,12 +278,15 @@ class Service:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def start(self) -> "Service":
+    def start(self, healthy: bool = True) -> "Service":
+        """Open the session; ``healthy=False`` leaves the health token to ``declare_healthy``
+        (a service that must fetch state first is not up until it has it)."""
         entry = self.profile.services.get(self.name)
         kind = entry.kind if entry is not None else self.name
         role = "router" if kind == "router" else "service"
         self.session = open_session(self.profile.zenoh, role, service=self.name)
-        self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
+        if healthy:
+            self.declare_healthy()
         if self._install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
@@ -291,6 +294,11 @@ class Service:
         self._stats_thread.start()
         self.log.info("started (ns=%s, zid=%s, mode=%s)", self.ns, self.session.zid(), role if role == "router" else self.profile.zenoh.mode)
         return self
+
+    def declare_healthy(self) -> None:
+        """The liveliness token ``echo/<ns>/health/<service>``: launcher and monitor see us up."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.log.info("signal %s: stopping", signal.Signals(signum).name)
@@ -377,11 +385,52 @@ class Service:
         """Samples without decoding (recorder); handler runs on zenoh's thread."""
         self._subs.append(self.session.declare_subscriber(key, handler))
 
+    def latch(self, key: str) -> None:
+        """Keep the newest sample of every concrete key under ``key`` and answer queries for them,
+        so a process started later gets state published before it (``fetch``): zenoh's
+        publisher cache would not do, the publisher (``echo-hri intent``) is gone by then."""
+        latest: dict[str, bytes] = {}
+        lock = threading.Lock()
+
+        def on_sample(sample: Any) -> None:
+            with lock:
+                latest[str(sample.key_expr)] = sample.payload.to_bytes()
+
+        def on_query(query: Any) -> None:
+            with lock:
+                items = list(latest.items())
+            for k, payload in items:
+                if zenoh.KeyExpr(k).intersects(query.key_expr):
+                    query.reply(k, payload)
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        self._subs.append(self.session.declare_queryable(key, on_query))
+
+    def fetch(self, key: str, timeout_s: float = 1.0) -> list[Any]:
+        """Decoded replies of every latch (``latch``) holding samples under ``key``; bad ones
+        are rejected and counted like bad samples."""
+        from protocol.codec import MESSAGE_FOR_KIND, decode
+
+        out = []
+        replies = self.session.get(key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                                   timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            k = str(reply.ok.key_expr)
+            try:
+                parsed = keys.parse(k)
+                msg = decode(MESSAGE_FOR_KIND[parsed.kind], reply.ok.payload.to_bytes())
+                check_key_matches(parsed, msg)
+            except (ProtocolError, KeyError) as exc:
+                self._reject(k, exc if isinstance(exc, ProtocolError) else ProtocolError("key", f"no message for {k!r}"))
+                continue
+            out.append(msg)
+        return out
+
     def watch_health(self, handler: Callable[[str, bool], None]) -> None:
         """``handler(health_key, alive)`` for every liveliness token of the namespace, the ones
         alive now first (history); runs on zenoh's thread. Undeclared by ``close``."""
-        import zenoh
-
         def on_token(sample: Any) -> None:
             handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 

@@ -91,13 +91,25 @@ def test_forecaster_never_reencodes_a_known_intent(tmp_path, monkeypatch):
     obs[..., 1, 0], obs[..., 2, 0] = 0.1, -0.1
     f.predict(obs, ["two people hug", "two people hug"])
     calls = []
-    original = f._text.prefetch
-    monkeypatch.setattr(f._text, "prefetch", lambda texts: (calls.append(texts), original(texts)))
+    original = f._text._encode
+    monkeypatch.setattr(f._text, "_encode", lambda texts: (calls.append(texts), original(texts))[1])
     for _ in range(3):
         f.predict(obs, ["two people hug", None])
     assert calls == []  # cached: no encoder call on the hot path
     f.predict(obs, ["two people wave", None])
     assert len(calls) == 1
+
+
+def test_the_intent_cache_is_bounded():
+    from echo_model.text import TextEncoder
+
+    enc = TextEncoder(max_cache=3)
+    for text in ["a", "b", "c", "d"]:
+        enc.embed(text)
+    assert enc.cache_size == 3 and not enc.cached("a") and enc.cached("d")
+    enc.embed("b")  # used again: now the most recent
+    enc.embed("e")
+    assert enc.cached("b") and not enc.cached("c")
 
 
 def test_forecaster_rejects_bad_input(tmp_path):
