@@ -162,3 +162,23 @@ def test_smoother_killed_under_launch_continues_from_the_robot_without_a_jump(tm
           f"(across the restart {worst[n_before - 1].max():.4f}), joint {names[int(worst.max(axis=0).argmax())]}")
     assert (steps <= bound * (1 + 1e-3) + 1e-6).all(), \
         f"step {steps.max():.4f} over the bound at command {int(worst.max(axis=1).argmax())} (restart at {gap})"
+
+
+def test_tracking_report_pairs_each_state_with_its_command(tmp_path):
+    from viz_recording_util import write_demo_recording
+
+    from echo_model.robots.registry import default_registry
+    from echo_model.robots.tracking import recording_tracking
+
+    info = write_demo_recording(tmp_path / "r.mcap", seconds=1.0)
+    groups = default_registry().config("tiago_dual").joint_groups()
+    tr = recording_tracking(tmp_path / "r.mcap", groups)
+    assert tr["pairs"] == info["states"] and tr["unpaired"] == 0
+    # states are 0.98 x their command: the error is 2 % of the commanded position, exactly
+    k = np.arange(1, 100, 2)
+    expected = 0.02 * np.abs(0.3 * np.sin(k / 100.0)).astype(np.float32)
+    arm = tr["groups"]["arm_left_controller"]
+    assert arm["max"] == pytest.approx(expected.max(), rel=1e-5)
+    assert arm["p50"] == pytest.approx(np.percentile(expected, 50), rel=1e-3)
+    assert tr["groups"]["torso_controller"]["max"] == 0.0  # commanded 0, measured 0
+    assert tr["capture_to_state_ms"]["p50"] == pytest.approx(21.0)  # state 1 ms after a command 20 ms after capture

@@ -56,6 +56,13 @@ class RobotConfig:
     root_to_body: np.ndarray  # (3, 3): body (x=left, y=up, z=forward) = R @ root vector
     description: str = ""
     source: str = "<memory>"
+    # Joint groups: ros2_control controller name -> its joints (a partition of ``joints``); the
+    # ROS 2 bridge commands one group per controller, summaries report per group.
+    controllers: dict[str, tuple[str, ...]] | None = None
+
+    def joint_groups(self) -> dict[str, tuple[str, ...]]:
+        """The controllers, or one group ``all`` of every joint where the config names none."""
+        return dict(self.controllers) if self.controllers else {"all": self.joints}
 
 
 def _need(d: dict, key: str, source: str, kind: type | tuple[type, ...], where: str = "") -> Any:
@@ -107,7 +114,31 @@ def parse_config(data: Any, source: str = "<memory>") -> RobotConfig:
                        sides["left"], sides["right"])
     return RobotConfig(name=name, urdf=tuple(urdf), joints=tuple(joints), links=links,
                        root_to_body=_frame(data.get("frame"), source),
-                       description=str(data.get("description", "")), source=source)
+                       description=str(data.get("description", "")), source=source,
+                       controllers=_controllers(data.get("controllers"), joints, source))
+
+
+def _controllers(raw: Any, joints: list[str], source: str) -> dict[str, tuple[str, ...]] | None:
+    """``controllers: {name: [joint, ...]}``: every retargeted joint in exactly one group."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict) or not raw:
+        raise RobotConfigError(source, "controllers", "expected a mapping {controller: [joint, ...]}")
+    out: dict[str, tuple[str, ...]] = {}
+    seen: list[str] = []
+    for name, group in raw.items():
+        if not isinstance(group, list) or not group or not all(isinstance(j, str) for j in group):
+            raise RobotConfigError(source, f"controllers.{name}", "expected a non-empty list of joint names")
+        unknown = [j for j in group if j not in joints]
+        if unknown:
+            raise RobotConfigError(source, f"controllers.{name}", f"{unknown} are not in joints")
+        out[str(name)] = tuple(group)
+        seen += group
+    dup = sorted({j for j in seen if seen.count(j) > 1})
+    missing = [j for j in joints if j not in seen]
+    if dup or missing:
+        raise RobotConfigError(source, "controllers", f"each joint in exactly one group (twice: {dup}, none: {missing})")
+    return out
 
 
 def load_config_file(path: str | Path) -> RobotConfig:
@@ -122,4 +153,5 @@ def load_config_file(path: str | Path) -> RobotConfig:
         raise RobotConfigError(str(path), "<yaml>", str(exc)) from None
     cfg = parse_config(data, str(path))
     urdf = tuple(str((path.parent / u).resolve()) if (path.parent / u).is_file() else u for u in cfg.urdf)
-    return RobotConfig(cfg.name, urdf, cfg.joints, cfg.links, cfg.root_to_body, cfg.description, cfg.source)
+    return RobotConfig(cfg.name, urdf, cfg.joints, cfg.links, cfg.root_to_body, cfg.description, cfg.source,
+                       cfg.controllers)

@@ -33,3 +33,13 @@ links:
   right: {shoulder: arm_right_3_link, elbow: arm_right_4_link, wrist: arm_right_6_link}
 # Axes of the URDF root frame (ROS REP-103: x forward, y left, z up).
 frame: {forward: +x, left: +y, up: +z}
+# Joint groups = the ros2_control controllers of a real TIAGo++ (PAL's tiago_dual_bringup): the
+# ROS 2 bridge sends each group as one trajectory_msgs/JointTrajectory on
+# /<controller>/joint_trajectory; summaries report tracking error per group.
+controllers:
+  torso_controller: [torso_lift_joint]
+  head_controller: [head_1_joint, head_2_joint]
+  arm_left_controller: [arm_left_1_joint, arm_left_2_joint, arm_left_3_joint, arm_left_4_joint, arm_left_5_joint,
+                        arm_left_6_joint, arm_left_7_joint]
+  arm_right_controller: [arm_right_1_joint, arm_right_2_joint, arm_right_3_joint, arm_right_4_joint,
+                         arm_right_5_joint, arm_right_6_joint, arm_right_7_joint]
