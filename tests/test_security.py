@@ -29,7 +29,7 @@ from helpers import REPO_ROOT, ServiceProcess, free_port, unique_namespace, wait
 
 SECURE_PROFILE = REPO_ROOT / "deploy" / "secure" / "lab.yaml"
 OPENSSL = shutil.which("openssl") or "/usr/bin/openssl"
-USERS = ("router", "ingest", "forecast", "retarget", "smooth", "recorder", "client", "intruder")
+USERS = ("router", "ingest", "forecast", "retarget", "smooth", "recorder", "client", "tracker", "intruder")
 
 pytestmark = pytest.mark.skipif(not Path(OPENSSL).exists(), reason="openssl CLI not available to generate test certificates")
 
@@ -196,36 +196,206 @@ def test_unauthenticated_sessions_cannot_connect(secure_router, tmp_path: Path) 
             pytest.fail(f"{what}: session opened")
 
 
-def test_acl_only_listed_services_publish_robot_keys(secure_router) -> None:
+# Which user may put which kind (deploy/secure/lab.yaml's policies); everything else is denied.
+ROLE_OF_KIND = {"skeleton": "ingest", "external": "tracker", "intent": "client", "forecast": "forecast",
+                "target": "retarget", "command": "smooth"}
+ATTEMPTERS = ("intruder", "ingest", "tracker", "client", "forecast", "retarget", "smooth", "recorder")
+
+
+def _tagged_messages(profile, user: str, rnd: int) -> list[tuple[str, str, bytes]]:
+    """(kind, key, payload) of every kind, each payload naming ``user`` and the round."""
+    from protocol import keys
+    from protocol.codec import encode
+    from protocol.messages import Forecast, Intent, JointCommand, JointTarget, ServiceStats, SkeletonFrame
+
+    ns, robot, tag, now = profile.namespace, profile.robot.name, f"{user}#{rnd}", time.time_ns()
+    skel = SkeletonFrame(scene="room0", person="p0", layout="intergen22", joints=np.full((22, 3), 9.0, np.float32),
+                         capture_time_ns=now, seq=rnd, source=tag, source_id=user)
+    z = np.zeros(2, np.float32)
+    return [
+        ("skeleton", keys.skeleton(ns, "room0", "p0"), encode(skel)),
+        ("external", keys.external_skeleton(ns, "room0", "p0"), encode(skel)),
+        ("intent", keys.intent(ns, "room0"), encode(Intent(scene="room0", text="wave", issued_time_ns=now, source=tag))),
+        ("forecast", keys.forecast(ns, "room0"), encode(Forecast("room0", ["p0"], 30.0, np.zeros((1, 4, 22, 3), np.float32),
+                                                                  tag, now, rnd))),
+        ("target", keys.robot_target(ns, robot), encode(JointTarget(robot, "room0", "p1", [tag, "b"], 30.0,
+                                                                     np.zeros((4, 2), np.float32), now, now))),
+        ("command", keys.robot_command(ns, robot), encode(JointCommand(robot, [tag, "b"], z, z, z, now, now, rnd))),
+        ("own_stats", keys.stats(ns, user), encode(ServiceStats(service=user, stamp_ns=now, uptime_s=1.0,
+                                                                counters={tag: 1}))),
+        ("other_stats", keys.stats(ns, "forecast" if user != "forecast" else "smooth"),
+         encode(ServiceStats(service="x", stamp_ns=now, uptime_s=1.0, counters={tag: 1}))),
+    ]
+
+
+def _tag_of(key: str, payload: bytes) -> str:
+    from protocol import keys
+    from protocol.codec import MESSAGE_FOR_KIND, decode
+
+    msg = decode(MESSAGE_FOR_KIND[keys.parse(key).kind], payload)
+    for name in ("source", "model_id"):
+        if getattr(msg, name, ""):
+            return getattr(msg, name)
+    if hasattr(msg, "joint_names"):
+        return msg.joint_names[0]
+    return next(iter(msg.counters))
+
+
+def test_acl_by_role_intruder_messages_never_arrive(secure_router) -> None:
+    """Every user puts every kind, five rounds; only each role's own kinds (and own stats) arrive,
+    nothing of user ``intruder`` does. The last round's allowed messages are the barrier: once
+    they are in, the denied ones (sent before them) would have been too."""
     profile, _ = secure_router
-    watcher = _Watcher(profile)
-    sessions = {}
+    got: list[tuple[str, str]] = []
+    watcher = _session(profile, "recorder", wait_s=10)
+    from protocol import keys
+
+    sub = watcher.declare_subscriber(keys.everything(profile.namespace),
+                                     lambda smp: got.append((str(smp.key_expr), _tag_of(str(smp.key_expr),
+                                                                                        smp.payload.to_bytes()))))
+    sessions = {u: _session(profile, u, wait_s=10) for u in ATTEMPTERS}
     try:
-        for user in ("intruder", "retarget", "smooth"):
-            sessions[user] = _session(profile, user, wait_s=10)
-        time.sleep(0.5)  # subscriptions propagate through the router
+        def allowed(user: str, kind: str) -> bool:
+            return ROLE_OF_KIND.get(kind) == user or (kind == "own_stats" and user != "tracker" and user != "client"
+                                                      and user != "intruder")
 
-        _put_all(sessions["intruder"], profile)
-        wait_until(lambda: len(watcher.keys_seen("/intent")) >= 3, 5, what="intruder's intents (control)")
-        time.sleep(0.5)
-        assert watcher.keys_seen("/command") == [], "an unauthorised session published a robot command"
-        assert watcher.keys_seen("/target") == [], "an unauthorised session published a robot target"
+        probe_key = keys.intent(profile.namespace, "room0")  # subscriptions have propagated once one put arrives
+        wait_until(lambda: (sessions["client"].put(probe_key, _tagged_messages(profile, "client", 99)[2][2]),
+                            any(t == "client#99" for _, t in got))[1], 10, what="subscription through the router")
+        rounds = 5
+        for rnd in range(rounds):
+            for user in ATTEMPTERS:
+                for kind, key, payload in _tagged_messages(profile, user, rnd):
+                    sessions[user].put(key, payload)
+        expected = {(kind, f"{user}#{rounds - 1}") for user in ATTEMPTERS
+                    for kind, _, _ in _tagged_messages(profile, user, 0) if allowed(user, kind)}
 
-        watcher.got.clear()
-        _put_all(sessions["retarget"], profile)
-        wait_until(lambda: watcher.keys_seen("/target"), 5, what="retarget's targets")
-        time.sleep(0.5)
-        assert watcher.keys_seen("/command") == [], "retarget may publish targets only, not commands"
+        def kinds_seen() -> set[tuple[str, str]]:
+            out = set()
+            for key, tag in list(got):
+                kind = keys.parse(key).kind
+                if kind == "stats":
+                    kind = "own_stats" if key.endswith("/" + tag.split("#")[0]) else "other_stats"
+                out.add((kind, tag))
+            return out
 
-        watcher.got.clear()
-        _put_all(sessions["smooth"], profile)
-        wait_until(lambda: len(watcher.keys_seen("/command")) >= 3, 5, what="the smoother's commands")
-        time.sleep(0.5)
-        assert watcher.keys_seen("/target") == [], "smooth may publish commands only, not targets"
+        wait_until(lambda: expected <= kinds_seen(), 15, what="every role's own last-round messages")
+        seen = kinds_seen()
+        leaked = sorted((k, t) for k, t in seen if t != "client#99" and not allowed(t.split("#")[0], k))
+        assert not leaked, f"denied puts arrived: {leaked[:10]}"
+        assert not [t for _, t in seen if t.startswith("intruder")], "the intruder's messages arrived"
     finally:
+        sub.undeclare()
         for s in sessions.values():
             s.close()
         watcher.close()
+
+
+def test_acl_fake_health_tokens_never_arrive(secure_router) -> None:
+    profile, _ = secure_router
+    from protocol import keys
+
+    ns = profile.namespace
+    watcher = _session(profile, "recorder", wait_s=10)
+    seen: list[str] = []
+    sub = watcher.liveliness().declare_subscriber(keys.all_health(ns), lambda smp: seen.append(str(smp.key_expr)),
+                                                  history=True)
+    intruder = _session(profile, "intruder", wait_s=10)
+    forecast = _session(profile, "forecast", wait_s=10)
+    tokens = []
+    try:
+        # the intruder claims to be a healthy smoother and itself; forecast claims smooth too
+        tokens += [intruder.liveliness().declare_token(keys.health(ns, n)) for n in ("smooth", "intruder")]
+        tokens.append(forecast.liveliness().declare_token(keys.health(ns, "smooth")))
+        tokens.append(forecast.liveliness().declare_token(keys.health(ns, "forecast")))  # the positive control
+        wait_until(lambda: keys.health(ns, "forecast") in seen, 10, what="forecast's own health token")
+        alive = {str(r.ok.key_expr) for r in watcher.liveliness().get(keys.all_health(ns), timeout=2.0)
+                 if r.ok is not None}
+        router = keys.health(ns, "router")  # the router process's own token (legitimate)
+        assert alive - {router} == {keys.health(ns, "forecast")}, alive
+        assert [k for k in seen if k != router] == [keys.health(ns, "forecast")], seen
+    finally:
+        for t in tokens:
+            t.undeclare()
+        sub.undeclare()
+        for s in (intruder, forecast, watcher):
+            s.close()
+
+
+def test_publisher_cache_history_passes_the_acl(secure_router) -> None:
+    """The recorder's restart recovery (advanced pub/sub) works through the role ACL: a
+    forecast published before the recorder's session existed reaches it from the cache."""
+    from protocol import keys
+    from services.recorder import subscribe_with_history
+    from services.runtime import declare_publisher
+
+    profile, _ = secure_router
+    publisher = _session(profile, "forecast", wait_s=10)
+    pub = declare_publisher(publisher, keys.forecast(profile.namespace, "room0"), cache=20)
+    for rnd in range(10):
+        pub.put(_tagged_messages(profile, "forecast", rnd)[3][2])
+    recorder = _session(profile, "recorder", wait_s=10)
+    got: list[str] = []
+    sub = subscribe_with_history(recorder, keys.everything(profile.namespace),
+                                 lambda smp: got.append(_tag_of(str(smp.key_expr), smp.payload.to_bytes())), 10.0)
+    try:
+        wait_until(lambda: len(got) >= 10, 10, what="the cached forecasts")
+        assert got[:10] == [f"forecast#{r}" for r in range(10)]
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+        recorder.close()
+        publisher.close()
+
+
+MTLS = ["zenoh.config.transport/link/tls/enable_mtls=true",
+        "zenoh.config.transport/link/tls/connect_certificate=${ECHO_HRI_SECRETS}/{service}.pem",
+        "zenoh.config.transport/link/tls/connect_private_key=${ECHO_HRI_SECRETS}/{service}.key"]
+
+
+def test_mutual_tls_option(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the three MTLS overrides (docs/security.md) the router also checks the client's
+    certificate: a client whose certificate the CA signed connects; one with a certificate of
+    another CA, or with the right password but no certificate, does not."""
+    import dataclasses
+
+    import zenoh
+
+    from services.profile import load_profile
+    from services.runtime import open_session
+
+    secrets_dir = make_secrets(tmp_path / "secrets")
+    for user in ("smooth", "recorder"):
+        make_server_cert(secrets_dir, [], name=user)
+    other = tmp_path / "other"
+    make_ca(other)
+    make_server_cert(other, [], name="smooth")
+    monkeypatch.setenv("ECHO_HRI_SECRETS", str(secrets_dir))
+    ns, port = unique_namespace("mtls"), free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    sets = [f"namespace={ns}", f"zenoh.router={endpoint}", *MTLS]
+    args = ["run", "router", "--profile", str(SECURE_PROFILE)]
+    for o in sets:
+        args += ["--set", o]
+    make_server_cert(secrets_dir, ["127.0.0.1"], name="router")  # the router's client side, too
+    proc = ServiceProcess(args, tmp_path / "router.log", env={"ECHO_HRI_SECRETS": str(secrets_dir)})
+    try:
+        wait_until(lambda: "started" in proc.log() or not proc.alive(), 20, what="mTLS router start")
+        assert proc.alive(), proc.log()[-2000:]
+        profile = load_profile(SECURE_PROFILE, sets)
+        ok = open_session(profile.zenoh, "service", wait_s=10, service="smooth")
+        ok.close()
+        no_cert = {k: v for k, v in profile.zenoh.config.items() if "connect_" not in k and "mtls" not in k}
+        foreign = {**profile.zenoh.config, "transport/link/tls/connect_certificate": str(other / "smooth.pem"),
+                   "transport/link/tls/connect_private_key": str(other / "smooth.key")}
+        for what, config in [("no client certificate", no_cert), ("certificate of another CA", foreign)]:
+            section = dataclasses.replace(profile.zenoh, config=config)
+            with pytest.raises(zenoh.ZError):
+                s = open_session(section, "service", wait_s=0.0, service="smooth")
+                s.close()
+                pytest.fail(f"{what}: session opened")
+    finally:
+        proc.stop()
 
 
 def test_no_secret_material_committed() -> None:
