@@ -364,7 +364,7 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
     if summary:
         from services.monitor import MonitorState
 
-        state = MonitorState(profile.namespace)
+        state = MonitorState(profile.namespace, window_s=None)  # the summary covers the whole run
         launcher.on_session.append(lambda session: subs.extend(watch_streams(session, state)))
     launcher.run(duration_s, from_healthy=summary)
     if not summary:
@@ -440,6 +440,8 @@ def format_summary(report: dict[str, Any]) -> str:
 
     lines = ["", "== summary ==", f"{'stage':<22} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'count':>7}"]
     for stage, s in report.get("latency_ms", {}).items():
+        if not s.get("count"):
+            continue
         lines.append(f"{stage:<22} {ms(s.get('p50'))} {ms(s.get('p99'))} {ms(s.get('max'))} {s.get('count', 0):>7}")
     kinds: dict[str, int] = {}
     for st in report.get("streams", {}).values():

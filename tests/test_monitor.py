@@ -13,8 +13,8 @@ import pytest
 
 from protocol import keys
 from protocol.codec import encode
-from protocol.messages import JointCommand, JointTarget, LatencySummary, ServiceStats
-from services.monitor import MonitorState
+from protocol.messages import Intent, JointCommand, JointTarget, LatencySummary, ServiceStats
+from services.monitor import MonitorState, render_table, write_plot
 from tests.recording_util import REPO, DT_NS, forecast, free_port, peer_session, pose, skeleton, write_profile
 
 MS = 1_000_000
@@ -51,10 +51,13 @@ def test_stage_latency_counts_the_first_message_per_input_and_health_gaps():
     st.on_message(keys.stats(ns, "forecast"), encode(stats))
     snap = st.snapshot(now_ns=t0 + 30 * DT_NS)
     lat = snap["latency_ms"]
-    assert lat["capture_to_skeleton"] == {"p50": 3.0, "p99": 3.0, "max": 3.0, "count": 30}
-    assert lat["capture_to_forecast"] == {"p50": 10.0, "p99": 10.0, "max": 10.0, "count": 30}
+    assert lat["capture_to_skeleton"] == {"p50": 3.0, "p99": 3.0, "max": 3.0, "count": 30, "window_count": 30}
+    assert lat["capture_to_forecast"] == {"p50": 10.0, "p99": 10.0, "max": 10.0, "count": 30, "window_count": 30}
     assert lat["capture_to_target"]["p50"] == 12.0
-    assert lat["capture_to_command"] == {"p50": 15.0, "p99": 15.0, "max": 15.0, "count": 30}
+    assert lat["capture_to_command"] == {"p50": 15.0, "p99": 15.0, "max": 15.0, "count": 30, "window_count": 30}
+    # the hops between them, each joined on the input it carries
+    assert lat["forecast_hop"]["p50"] == 1.0 and lat["forecast_to_target"]["p50"] == 2.0
+    assert lat["target_to_command"]["p50"] == 3.0
     cmd = snap["streams"][keys.robot_command(ns, "tiago_dual")]
     assert cmd["count"] == 180 and snap["undecodable"] == {keys.robot_command(ns, "tiago_dual"): 1}
     skel = snap["streams"][keys.skeleton(ns, "s0", "p0")]
@@ -108,4 +111,45 @@ def test_monitor_command_writes_json_of_live_streams(tmp_path):
     assert snap["latency_ms"]["capture_to_forecast"]["p50"] == 10.0
     assert snap["latency_ms"]["capture_to_forecast"]["count"] == 60
     assert snap["services"]["fakesvc"]["alive"] and snap["services"]["fakesvc"]["stats"]["counters"] == {"n": 30}
-    assert b"latency from capture" in stdout  # the final table
+    assert b"stage latency" in stdout  # the final table
+
+
+def test_rolling_window_stalls_intents_and_plot(tmp_path):
+    ns, t0 = "m", 1_900_000_000_000_000_000
+    st = MonitorState(ns, window_s=10.0)
+    for i in range(30 * 30):  # 30 s at 30 Hz: 50 ms forecasts for 20 s, then 5 ms ones
+        cap = t0 + i * DT_NS
+        if i == 318:
+            early = st.snapshot(now_ns=cap)  # 0.6 s after the skeletons stopped
+        topic, fc, _ = forecast(ns, "s0", ["p0"], np.zeros((1, 45, 22, 3), np.float32), cap, i)
+        fc.published_time_ns = cap + (50 if i < 600 else 5) * MS
+        fc.intent = "" if i < 450 else "shake hands"
+        st.on_message(topic, encode(fc), fc.published_time_ns + MS)
+        topic, msg, _ = skeleton(ns, "s0", "p0", i, t0, pose(0.0))
+        if i < 300:  # the skeleton stream stops after 10 s
+            st.on_message(topic, encode(msg), cap + 2 * MS)
+    st.on_message(keys.intent(ns, "s0"), encode(Intent(scene="s0", text="shake hands", issued_time_ns=t0 + 14_990 * MS)),
+                  t0 + 14_990 * MS)
+    now = t0 + 30 * 30 * DT_NS
+    snap = st.snapshot(now_ns=now)
+    lat = snap["latency_ms"]["capture_to_forecast"]
+    assert lat["p50"] == 5.0 and 300 <= lat["window_count"] <= 301 and lat["count"] == 900  # only the last 10 s
+    assert MonitorState(ns, window_s=None).snapshot()["window_s"] is None
+    skel = snap["streams"][keys.skeleton(ns, "s0", "p0")]
+    assert skel["status"] == "gone"  # silent for 20 s: not in the window any more
+    assert early["streams"][keys.skeleton(ns, "s0", "p0")]["status"] == "STALLED"
+    assert early["stalled"] == [keys.skeleton(ns, "s0", "p0")]
+    assert snap["streams"][keys.forecast(ns, "s0")]["status"] == "ok"
+    intent = snap["intents"]["s0"]
+    assert intent["intent"] == "shake hands" and intent["requested"] == "shake hands"
+    assert intent["since_s"] == pytest.approx(15.0, abs=0.1)
+    from rich.console import Console
+
+    console = Console(record=True, width=160)
+    console.print(render_table(early))
+    text = console.export_text()
+    assert "STALLED" in text and "shake hands" not in text  # intent changes at 15 s, after `early`
+    console.print(render_table(snap))
+    assert "'shake hands'" in console.export_text()
+    out = write_plot(st.history(), tmp_path / "latency.png", t0)
+    assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"

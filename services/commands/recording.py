@@ -110,8 +110,9 @@ def register(app: typer.Typer) -> None:
         profile: Optional[str] = typer.Option(None, "--profile", help=f"Deploy profile (default {DEFAULT_PROFILE})."),
         set_: list[str] = typer.Option([], "--set", help="Profile override KEY=VALUE."),
         no_live: bool = typer.Option(False, "--no-live", help="No live table; print the final one only."),
+        plot: Optional[Path] = typer.Option(None, "--plot", help="At the end, write latency over time (PNG/SVG)."),
     ) -> None:
-        """Live table of stream rates, capture→forecast→target→command latency and service health."""
+        """Live table: per-stage latency over the last 10 s, stream rates (STALLED when silent), intents, health."""
         from rich.console import Console
 
         from services.monitor import render_table, run as run_monitor
@@ -119,6 +120,6 @@ def register(app: typer.Typer) -> None:
         if duration is not None and duration <= 0:
             raise typer.BadParameter(f"must be > 0 s, got {duration}", param_hint="--duration")
         prof = _profile(profile, set_)
-        snap = run_monitor(prof, duration, json_out, live=not no_live)
+        snap = run_monitor(prof, duration, json_out, live=not no_live, plot=plot)
         if no_live:
             Console().print(render_table(snap))
