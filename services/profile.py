@@ -274,7 +274,8 @@ class SimConfig(ServiceConfig):
 class Ros2Config(ServiceConfig):
     """A ROS 2 robot over rmw_zenoh (services/ros2): our commands out, its /joint_states in."""
 
-    robot_endpoint: Str = "tcp/localhost:7447"  # the robot's rmw_zenohd (client mode)
+    router: Endpoint = "tcp/localhost:7447"  # the robot's rmw_zenohd, joined in client mode
+    rate_hz: Positive = 50.0  # newest command forwarded at most this often (per controller)
     domain_id: Annotated[int, Strict(), Field(ge=0, le=232)] = 0
     distro: Annotated[Str, AfterValidator(_one_of(("humble", "jazzy", "kilted", "rolling")))] = "jazzy"
     interface: Annotated[Str, AfterValidator(_one_of(("trajectory", "forward")))] = "trajectory"
