@@ -91,6 +91,11 @@ class ScanReport:
     def unread_bytes(self) -> int:
         return 0 if self.error_offset is None else max(0, self.file_size - self.error_offset)
 
+    def _since_start(self, t_ns: int) -> str:
+        """A log time as seconds after the first message (people do not read epoch nanoseconds)."""
+        first = self.first_log_time_ns if self.first_log_time_ns is not None else t_ns
+        return f"{(t_ns - first) / 1e9:.3f} s"
+
     def summary(self) -> str:
         """One human line: how much was read and what was lost."""
         if self.complete and not self.bad_chunks:
@@ -105,9 +110,11 @@ class ScanReport:
             parts.append(f"{self.orphan_messages} message(s) on unknown channels dropped")
         if self.lost_span_ns is not None:
             a, b = self.lost_span_ns
-            parts.append(f"a cut-off chunk lost the messages of log time {a}..{b} ({(b - a) / 1e6:.1f} ms)")
+            parts.append(f"a cut-off chunk lost the messages from {self._since_start(a)} to {self._since_start(b)} "
+                         f"after the first ({(b - a) / 1e6:.1f} ms)")
         elif not self.complete and self.last_log_time_ns is not None:
-            parts.append(f"last readable message at log time {self.last_log_time_ns}; lost span unknown")
+            parts.append(f"last readable message {self._since_start(self.last_log_time_ns)} after the first; "
+                         "lost span unknown")
         return "; ".join(parts)
 
 
@@ -263,6 +270,27 @@ class _Counter:
         return data
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _not_mcap_reason(head: bytes, size: int) -> str:
+    """Why a file that should be MCAP is not, in words (never its raw bytes); "" if it may be."""
+    if size == 0:
+        return "the file is empty"
+    if head == MCAP_MAGIC[: len(head)] and len(head) < len(MCAP_MAGIC):
+        return f"the file is only {size} bytes, shorter than an MCAP header"
+    if head == MCAP_MAGIC:
+        return ""
+    try:
+        text = head.decode("utf-8")
+        looks_text = text.isprintable() or all(c.isprintable() or c in "\r\n\t" for c in text)
+    except UnicodeDecodeError:
+        looks_text = False
+    if looks_text:
+        return "it is a text file: it does not start with the MCAP magic bytes"
+    return "it does not start with the MCAP magic bytes"
+
+
 def scan(path: str | Path, contents: RecordingContents | None = None,
          report: ScanReport | None = None) -> Iterator[RecordedMessage]:
     """Yield every readable message of an MCAP file in file order, tolerating bad data.
@@ -283,7 +311,13 @@ def scan(path: str | Path, contents: RecordingContents | None = None,
         report.file_size = path.stat().st_size
         fh = open(path, "rb")
     except OSError as exc:
-        raise RecordingError(f"{path}: cannot open recording: {exc}") from exc
+        raise RecordingError(f"{path}: cannot open recording: {exc.strerror or exc}") from exc
+    not_mcap = _not_mcap_reason(fh.read(len(MCAP_MAGIC)), report.file_size)
+    if not_mcap:
+        fh.close()
+        raise RecordingError(f"{path}: not an MCAP recording ({not_mcap}); check the file name "
+                             "(recordings are .mcap files the recorder writes, e.g. under recordings/)")
+    fh.seek(0)
     counter = _Counter(fh)
     reader = StreamReader(counter, emit_chunks=True, validate_crcs=False, record_size_limit=1 << 31)
     record_start = 0

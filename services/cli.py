@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "services.commands.live",       # run, launch, demo, intent
     "services.commands.recording",  # replay, recover, monitor
     "services.commands.viz",        # render, export-foxglove
+    "services.commands.ros2",       # export-ros2
 )
 
 
@@ -92,16 +93,47 @@ def _user_error(exc: BaseException) -> bool:
     return any(c is not None and isinstance(exc, c) for c in classes)
 
 
-def main() -> None:
+def _usage_line(exc) -> str:
+    """A bad option/argument as one line (click's own words) plus where the help is."""
+    where = f" (see '{exc.ctx.command_path} --help')" if getattr(exc, "ctx", None) is not None else ""
+    return f"error: {' '.join(exc.format_message().split())}{where}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI; user errors (bad input, bad option) print `error: ...` on stderr, exit 2; -v keeps tracebacks."""
     import sys
 
     try:
-        app()
+        from typer._click import exceptions as cx  # typer >= 0.24 carries its own click
+    except ImportError:  # pragma: no cover - older typer on plain click
+        from click import exceptions as cx
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        code = app(args=args, prog_name="echo-hri", standalone_mode=False)
+    except cx.NoArgsIsHelpError as exc:  # rich has printed the help already; plain click returns it
+        if exc.format_message().strip():
+            typer.echo(exc.format_message())
+        sys.exit(exc.exit_code)
+    except cx.UsageError as exc:
+        typer.echo(_usage_line(exc), err=True)
+        sys.exit(exc.exit_code)
+    except cx.ClickException as exc:  # e.g. FileError
+        typer.echo(f"error: {' '.join(exc.format_message().split())}", err=True)
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
     except Exception as exc:
-        if not _user_error(exc) or any(a in ("-v", "--verbose") for a in sys.argv[1:]):
+        if not _user_error(exc) or any(a in ("-v", "--verbose") for a in args):
             raise
         # KeyError's own str() is the quoted key; subclasses with a message define __str__.
         plain_key_error = isinstance(exc, KeyError) and type(exc).__str__ is KeyError.__str__
         text = exc.args[0] if plain_key_error and exc.args else str(exc)
         typer.echo("\n".join(f"error: {line}" for line in str(text).splitlines() or [""]), err=True)
         sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()

@@ -37,8 +37,7 @@ class RecoverResult:
         rep = self.report
         span = ""
         if rep.first_log_time_ns is not None and rep.last_log_time_ns is not None:
-            span = f", log time {rep.first_log_time_ns}..{rep.last_log_time_ns} " \
-                   f"({(rep.last_log_time_ns - rep.first_log_time_ns) / 1e9:.3f} s)"
+            span = f" spanning {(rep.last_log_time_ns - rep.first_log_time_ns) / 1e9:.3f} s"
         return (f"recovered {rep.messages} messages on {self.channels} channels{span} "
                 f"into {self.dst}\n{rep.summary()}")
 
@@ -95,7 +94,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
         tmp.unlink(missing_ok=True)
         raise
     result = RecoverResult(str(src), str(dst), report, len(channel_ids), len(schema_ids), len(contents.metadata))
-    log.info("%s", result.summary())
+    log.debug("%s", result.summary())  # the caller (the CLI) prints it; logging it too printed it twice
     return result
 
 

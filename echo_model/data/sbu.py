@@ -21,13 +21,14 @@ x/z stay in the camera's ground frame (people are ~1.5-3 m in front of it).
 from __future__ import annotations
 
 import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from echo_model.data.spec import Params, SpecError, shared_dir
+from echo_model.data.spec import SHARED_ENV, Params, SpecError, shared_dir
 from echo_model.data.types import InteractionSequence
 from protocol.layouts import J, SBU15
 
@@ -61,6 +62,17 @@ _FOOT_JOINTS = [J["l_ankle"], J["r_ankle"], J["l_foot"], J["r_foot"]]
 def default_dir() -> Path:
     """``<repo>/../shared/data/sbu_kinect/SBU`` (``$ECHO_HRI_SHARED`` moves ``shared``)."""
     return shared_dir() / "data" / "sbu_kinect" / "SBU"
+
+
+def _missing_folder_hint(explicit: bool) -> str:
+    """What to do when the SBU folder is not there, in the user's terms (which variable, which spec)."""
+    if explicit:
+        return ("SBU folder not found (it should hold sAAsBB/CC/NNN/skeleton_pos.txt); check the path, or write "
+                f"plain 'sbu' to use ${SHARED_ENV}/data/sbu_kinect/SBU")
+    env = os.environ.get(SHARED_ENV)
+    where = f"${SHARED_ENV} is {env!r}" if env else f"${SHARED_ENV} is not set, so ../shared beside the checkout is used"
+    return (f"SBU folder not found ({where}); set ${SHARED_ENV} to the folder that holds data/sbu_kinect, "
+            "or name the folder: 'sbu:/path/to/SBU'")
 
 
 def split_of(pair: str) -> str:
@@ -182,9 +194,10 @@ def load_sbu(root: Path | str | None = None, pairs: list[str] | None = None, spl
 
     ``pairs`` keeps only those actor-pair folders, ``split`` only pairs of that split.
     """
-    root = Path(root) if root is not None else default_dir()
+    explicit = root is not None
+    root = Path(root) if explicit else default_dir()
     if not root.is_dir():
-        raise SpecError(str(root), "SBU folder not found (expected SBU/sAAsBB/CC/NNN/skeleton_pos.txt)")
+        raise SpecError(str(root), _missing_folder_hint(explicit))
     if split is not None and split not in SPLITS:
         raise SpecError(str(root), f"split={split!r} must be one of {list(SPLITS)}")
     if not _PAIR_RE.match(root.name) and (root / "SBU").is_dir():
