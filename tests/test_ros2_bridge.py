@@ -182,3 +182,40 @@ def test_shipped_tiago_ros2_profile_loads_and_names_the_robot_router():
     prof = load_profile(path, ["services.ros2.router=tcp/127.0.0.1:7999"])
     assert prof.services["ros2"].kind == "ros2" and prof.services["ros2"].router == "tcp/127.0.0.1:7999"
     assert prof.robot.name == "tiago_dual" and "sim" not in prof.services and "smooth" in prof.services
+
+
+def test_export_ros2_writes_ros2msg_cdr_channels_readable_by_the_mcap_reader(tmp_path):
+    from mcap.reader import make_reader
+    from viz_recording_util import write_demo_recording
+
+    from helpers import cli_command
+
+    info = write_demo_recording(tmp_path / "in.mcap", seconds=1.0)
+    import subprocess
+
+    res = subprocess.run(cli_command("export-ros2", str(tmp_path / "in.mcap"), str(tmp_path / "out.mcap")),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    groups = _robot_config().joint_groups()
+    seen: dict[str, list] = {}
+    with open(tmp_path / "out.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_header().profile == "ros2"
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            seen.setdefault(channel.topic, []).append((schema.name, message))
+    assert len(seen["/joint_states"]) == info["states"]
+    assert len(seen["/echo/tiago_dual/target"]) == info["forecasts"]
+    for controller, joints in groups.items():
+        items = seen[f"/{controller}/joint_trajectory"]
+        assert len(items) == info["commands"]
+        name, first = items[0]
+        msg = wire.decode("jazzy", name, first.data)
+        assert msg.joint_names == list(joints)
+    name, m = seen["/joint_states"][-1]
+    js = wire.decode("jazzy", name, m.data)
+    assert name == wire.JOINT_STATE and js.name == info["joints"] and wire.stamp_ns(js.header) == m.publish_time
+    name, m = seen["/echo/tiago_dual/target"][0]
+    tgt = wire.decode("jazzy", name, m.data)
+    assert len(tgt.points) == 45 and tgt.points[1].time_from_start.nanosec == pytest.approx(1e9 / 30, abs=1)
+    assert "/joint_states" in res.stdout
