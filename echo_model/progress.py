@@ -9,6 +9,8 @@ code takes a :class:`Progress` (or None) instead of calling tqdm itself, so call
         for f in frames:
             ...
             bar.update()
+    for batch in progress("epoch 1/10", iterable=batches):  # or wrap a loop
+        ...
 """
 
 from __future__ import annotations
@@ -30,11 +32,12 @@ class Progress:
         stream = self.stream or sys.stderr
         return not self.quiet and bool(getattr(stream, "isatty", lambda: False)())
 
-    def __call__(self, desc: str, total: int | float | None = None, unit: str = "it", **kw: Any):
+    def __call__(self, desc: str, total: int | float | None = None, unit: str = "it", iterable: Any = None, **kw: Any):
+        """A tqdm bar (use as a context manager, call ``update``), or one wrapping `iterable` to loop over."""
         from tqdm import tqdm
 
-        return tqdm(total=total, desc=desc, unit=unit, file=self.stream or sys.stderr, disable=not self.enabled,
-                    dynamic_ncols=True, leave=False, **kw)
+        return tqdm(iterable, total=total, desc=desc, unit=unit, file=self.stream or sys.stderr,
+                    disable=not self.enabled, dynamic_ncols=True, leave=False, **kw)
 
 
 QUIET = Progress(quiet=True)

@@ -345,17 +345,23 @@ class FoxgloveExporter:
 
 
 def export_foxglove(src: str | Path, dst: str | Path, robot_search_path=None, copy_original: bool = True,
-                    tf_rate_hz: float = 30.0) -> ExportReport:
-    """Write `dst`: the original messages of `src` plus the foxglove.* topics above."""
+                    tf_rate_hz: float = 30.0, progress=None) -> ExportReport:
+    """Write `dst`: the original messages of `src` plus the foxglove.* topics above.
+
+    `progress`: an ``echo_model.progress.Progress`` (bars for reading, copying, writing); None: none.
+    """
     from mcap.writer import CompressionType, Writer
 
+    from echo_model.progress import QUIET
     from echo_model.recording_io import scan
     from echo_model.viz.timeline import load_timeline
+
+    progress = progress or QUIET
 
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError(f"export-foxglove: output {dst} would overwrite the input")
-    tl = load_timeline(src)
+    tl = load_timeline(src, progress)
     exp = FoxgloveExporter(tl, robot_search_path, tf_rate_hz)
     generated: list[tuple[str, int, Any]] = []
     for name in sorted(tl.scenes):
@@ -387,14 +393,15 @@ def export_foxglove(src: str | Path, dst: str | Path, robot_search_path=None, co
             from echo_model.recording_io import RecordingContents
 
             contents = RecordingContents()
-            for rec in scan(src, contents):
+            total = tl.report.messages if tl.report else None
+            for rec in progress(f"copying {src.name}", total=total, unit="msg", iterable=scan(src, contents)):
                 ch = next((c for c in contents.channels.values() if c.topic == rec.topic), None)
                 sch = contents.schemas.get(ch.schema_id) if ch is not None else None
                 cid = channel(rec.topic, sch.name if sch else "", sch.encoding if sch else "",
                               sch.data if sch else b"", rec.message_encoding)
                 w.add_message(cid, rec.log_time_ns, rec.data, rec.publish_time_ns, rec.sequence)
                 report.copied += 1
-        for topic, t, msg in generated:
+        for topic, t, msg in progress("writing foxglove topics", unit="msg", iterable=generated):
             d = msg.DESCRIPTOR
             cid = channel(topic, d.full_name, "protobuf", _fds(d), "protobuf")
             w.add_message(cid, int(t), msg.SerializeToString(), int(t))

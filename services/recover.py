@@ -42,11 +42,15 @@ class RecoverResult:
                 f"into {self.dst}\n{rep.summary()}")
 
 
-def recover(src: str | Path, dst: str | Path) -> RecoverResult:
+def recover(src: str | Path, dst: str | Path, progress=None) -> RecoverResult:
     """Rewrite everything readable in ``src`` into a valid indexed MCAP at ``dst``.
 
     Raises RecordingError when ``src`` is not an MCAP file at all or ``dst`` is ``src``.
+    ``progress``: an ``echo_model.progress.Progress`` for a bar over the messages read.
     """
+    from echo_model.progress import QUIET
+
+    progress = progress or QUIET
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise RecordingError(f"{dst}: refusing to overwrite the file being recovered")
@@ -60,7 +64,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
         with open(tmp, "wb") as fh:
             writer = Writer(fh, compression=CompressionType.LZ4)
             started = False
-            for msg in scan(src, contents, report):
+            for msg in progress(f"recovering {src.name}", unit="msg", iterable=scan(src, contents, report)):
                 if not started:
                     writer.start(profile=contents.header_profile or PROFILE,
                                  library=contents.header_library or "echo-hri recover")

@@ -168,11 +168,17 @@ def _restamp(topic: str, data: bytes, offset_ns: int) -> bytes:
 
 def play(path: str | Path, options: ReplayOptions, publish: Callable[[str, bytes], None],
          stop: threading.Event | None = None, clock: Callable[[], int] = time.monotonic_ns,
-         sleep: Callable[[float], None] = time.sleep) -> ReplayReport:
-    """Publish the selected messages of ``path`` through ``publish(topic, payload)`` on time."""
+         sleep: Callable[[float], None] = time.sleep, progress=None) -> ReplayReport:
+    """Publish the selected messages of ``path`` through ``publish(topic, payload)`` on time.
+
+    ``progress``: an ``echo_model.progress.Progress`` for a bar over the recording's messages.
+    """
+    from echo_model.progress import QUIET
+
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: no such recording")
+    progress = progress or QUIET
     stop = stop or threading.Event()
     chooser = TopicFilter(options.topics)
     report = ReplayReport(str(path))
@@ -184,7 +190,13 @@ def play(path: str | Path, options: ReplayOptions, publish: Callable[[str, bytes
     while not stop.is_set():
         contents, scan_report = RecordingContents(), ScanReport(path=str(path))
         first_of_pass = None
-        for msg in scan(path, contents, scan_report):
+        total = None
+        if progress.enabled:
+            from echo_model.viz.timeline import message_count
+
+            total = message_count(path)
+        desc = f"replaying {path.name}" + (f" (pass {report.passes + 1})" if options.loop else "")
+        for msg in progress(desc, total=total, unit="msg", iterable=scan(path, contents, scan_report)):
             if stop.is_set():
                 report.stopped = True
                 break
@@ -277,7 +289,7 @@ def recorded_channels(path: str | Path) -> list[tuple[str, str]]:
     return [(c.topic, c.message_encoding) for c in contents.channels.values()]
 
 
-def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 2.0) -> ReplayReport:
+def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 2.0, progress=None) -> ReplayReport:
     """Replay ``path`` on the zenoh network of ``profile`` as service ``replay``.
 
     Keys go out under ``options.namespace`` or else the profile's namespace: the replay feeds
@@ -315,11 +327,11 @@ def run(path: str | Path, profile: Any, options: ReplayOptions, wait_s: float = 
                     stop.set()
 
         threading.Thread(target=watch, name="replay-stop", daemon=True).start()
-        report = play(path, options, publish, stop=stop)
+        report = play(path, options, publish, stop=stop, progress=progress)
     finally:
         stop.set()
         svc.close()
-    log.info("%s", report.summary())
+    log.debug("%s", report.summary())  # the CLI prints it; logging it too printed it twice
     return report
 
 

@@ -68,8 +68,10 @@ def register(app: typer.Typer) -> None:
         restamp: bool = typer.Option(False, "--restamp", help="Shift every time stamp in the payloads to now."),
         wait: float = typer.Option(2.0, "--wait", help="Seconds to wait for subscribers before the first message."),
         max_loops: Optional[int] = typer.Option(None, "--max-loops", min=1, help="With --loop: stop after N passes."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Publish a recording back over zenoh with its original timing."""
+        from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
         from services import replay as replay_mod
 
@@ -81,7 +83,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(str(exc)) from None
         prof = _profile(profile, set_)
         try:
-            report = replay_mod.run(file, prof, options, wait_s=wait)
+            report = replay_mod.run(file, prof, options, wait_s=wait, progress=Progress(quiet=quiet))
         except RecordingError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
@@ -91,13 +93,15 @@ def register(app: typer.Typer) -> None:
     def recover(
         broken: Path = typer.Argument(..., help="Truncated or corrupt recording."),
         fixed: Path = typer.Argument(..., help="Valid, indexed MCAP to write."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Rewrite everything readable from a broken MCAP into a valid indexed file; say what was lost."""
+        from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
         from services.recover import recover as do_recover
 
         try:
-            result = do_recover(broken, fixed)
+            result = do_recover(broken, fixed, progress=Progress(quiet=quiet))
         except RecordingError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

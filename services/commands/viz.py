@@ -83,17 +83,20 @@ def register(app: typer.Typer) -> None:
         robot_path: Optional[Path] = typer.Option(None, "--robot-path", help="Extra URDF search folder."),
         no_copy: bool = typer.Option(False, "--no-copy", help="Write only the foxglove.* topics, not the originals."),
         tf_rate: float = typer.Option(30.0, "--tf-rate", min=0.1, help="Robot /tf rate in Hz (commands are thinned)."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Write skeletons/forecasts as foxglove.SceneUpdate and the robot as /tf + JointStates."""
         import torch
 
+        from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
         from echo_model.viz.timeline import TimelineError
         from services.foxglove import export_foxglove as export
 
         torch.set_num_threads(1)
         try:
-            report = export(src, dst, robot_search_path=robot_path, copy_original=not no_copy, tf_rate_hz=tf_rate)
+            report = export(src, dst, robot_search_path=robot_path, copy_original=not no_copy, tf_rate_hz=tf_rate,
+                            progress=Progress(quiet=quiet))
         except (RecordingError, TimelineError, ValueError) as exc:
             typer.echo(f"export-foxglove: {exc}", err=True)
             raise typer.Exit(2) from None
