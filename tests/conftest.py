@@ -62,9 +62,7 @@ def tiny_checkpoints(tmp_path_factory):
     """(echo, retarget) checkpoint paths: real small networks, made once per test session."""
     from helpers import tiny_echo_checkpoint, tiny_retarget_checkpoint
 
+    # TIAGo++ ships with example-robot-data (a declared dependency): if it cannot be built the
+    # install is broken, and every test that needs it must fail, not skip.
     d = tmp_path_factory.mktemp("tiny_ckpt")
-    try:
-        rt = tiny_retarget_checkpoint(d / "retarget_tiago.pt", "tiago_dual")
-    except Exception as exc:  # no tiago_dual URDF in ../shared/robots nor example-robot-data
-        pytest.skip(f"tiago_dual robot model unavailable: {exc}")
-    return tiny_echo_checkpoint(d / "echo.pt"), rt
+    return tiny_echo_checkpoint(d / "echo.pt"), tiny_retarget_checkpoint(d / "retarget_tiago.pt", "tiago_dual")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import REPO_ROOT, cli_command, write_profile
+from helpers import REPO_ROOT, cli_command, wait_until, write_profile
 
 DEMO = REPO_ROOT / "deploy" / "demo.yaml"
 
@@ -92,7 +92,7 @@ def test_replay_of_truncated_recording_plays_the_readable_part_and_says_what_was
     proc = cli("replay", str(cut), "--profile", str(profile), "--rate", "20", "--wait", "10")
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
-    time.sleep(0.3)
+    wait_until(lambda: len(got) >= readable, 10, what=f"{readable} replayed messages at the probe")
     assert len(got) == readable, f"replayed {len(got)} of {readable} readable messages\n{out}"
     m = re.search(r"replayed (\d+) messages", out)
     assert m and int(m.group(1)) == readable, out

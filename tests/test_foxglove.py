@@ -7,25 +7,15 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
-pytest.importorskip("foxglove_schemas_protobuf", reason="foxglove-schemas-protobuf provides the foxglove.* schemas")
-mcap_reader = pytest.importorskip("mcap.reader")
-mcap_protobuf_decoder = pytest.importorskip("mcap_protobuf.decoder")
+import foxglove_schemas_protobuf  # noqa: E402,F401  (declared dependencies: a failed import is a failure)
+import mcap.reader as mcap_reader  # noqa: E402
+import mcap_protobuf.decoder as mcap_protobuf_decoder  # noqa: E402
 
 from viz_recording_util import SCENE, write_demo_recording  # noqa: E402
 
 from protocol.codec import decode_key  # noqa: E402
 from protocol.layouts import INTERGEN22_BONES, J  # noqa: E402
 from services.foxglove import Y_UP_TO_Z_UP, _quat, export_foxglove  # noqa: E402
-
-
-def _robot_reason() -> str:
-    try:
-        from echo_model.robots.registry import get_robot
-
-        get_robot("tiago_dual")
-        return ""
-    except Exception as exc:  # noqa: BLE001
-        return f"tiago_dual URDF not available: {exc}"
 
 
 def _read(path):
@@ -62,9 +52,9 @@ def test_channel_schema_names(exported):
     assert set(originals.values()) == {"echo_hri.v1.SkeletonFrame", "echo_hri.v1.Forecast", "echo_hri.v1.Intent",
                                        "echo_hri.v1.JointTarget", "echo_hri.v1.JointCommand",
                                        "echo_hri.v1.JointState"}
-    if not _robot_reason():
-        assert schemas["/tf"] == "foxglove.FrameTransforms"
-        assert schemas["/foxglove/robot/tiago_dual/links"] == "foxglove.SceneUpdate"
+    # TIAGo++ ships with example-robot-data (a declared dependency): its links are always drawn
+    assert schemas["/tf"] == "foxglove.FrameTransforms"
+    assert schemas["/foxglove/robot/tiago_dual/links"] == "foxglove.SceneUpdate"
 
 
 def test_skeletons_as_scene_entities(exported):
@@ -113,7 +103,6 @@ def test_joint_states_match_commands(exported):
         assert js.timestamp.ToNanoseconds() == cmd.stamp_ns
 
 
-@pytest.mark.skipif(bool(_robot_reason()), reason=_robot_reason() or "-")
 def test_frame_transforms_compose_to_fk(exported):
     """world → root → … → wrist from /tf equals the FK wrist placed where the robot stands."""
     from echo_model.viz.robot import RobotFigure, base_pose, place

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("foxglove_schemas_protobuf", reason="foxglove-schemas-protobuf provides the foxglove.* schemas")
+import foxglove_schemas_protobuf  # noqa: E402,F401  (a declared dependency: a failed import is a failure)
 
 from foxglove_ws_client import FoxgloveWsClient  # noqa: E402
 from viz_recording_util import person_at  # noqa: E402
@@ -22,27 +22,12 @@ from services.foxglove_bridge import BridgeState  # noqa: E402
 NS = "bridge"
 
 
-def _sdk_reason() -> str:
-    try:
-        import foxglove
+def needs_sdk(test):
+    """foxglove-sdk (the WebSocket server) is a declared dependency: a broken one fails the test."""
+    import foxglove
 
-        foxglove.start_server  # noqa: B018 - the foxglove-sdk API, not another package named foxglove
-        return ""
-    except (ImportError, AttributeError) as exc:
-        return f"foxglove-sdk (the WebSocket server) not installed: {exc}"
-
-
-needs_sdk = pytest.mark.skipif(bool(_sdk_reason()), reason=_sdk_reason() or "-")
-
-
-def _robot_reason() -> str:
-    try:
-        from echo_model.robots.registry import get_robot
-
-        get_robot("tiago_dual")
-        return ""
-    except Exception as exc:  # noqa: BLE001
-        return f"tiago_dual URDF not available: {exc}"
+    assert hasattr(foxglove, "start_server"), f"{foxglove.__file__}: not foxglove-sdk (no start_server)"
+    return test
 
 
 def _skeleton(person: str, who: int, t_ns: int, seq: int = 0) -> tuple[str, bytes]:
@@ -86,11 +71,10 @@ def test_state_converts_each_kind():
     assert st.robot_person == {"tiago_dual": "p1"}
     cmd_topics = {o.topic: o.schema_name for o in st.feed(*_command(t, names))}
     assert cmd_topics["/foxglove/robot/tiago_dual/joints"] == "foxglove.JointStates"
-    if not _robot_reason():
-        assert cmd_topics["/tf"] == "foxglove.FrameTransforms"
-        # thinned to the tf rate: a command 10 ms later brings joint states but no new /tf
-        later = {o.topic for o in st.feed(*_command(t + 10_000_000, names, 1))}
-        assert "/foxglove/robot/tiago_dual/joints" in later and "/tf" not in later
+    assert cmd_topics["/tf"] == "foxglove.FrameTransforms"  # TIAGo++ ships with example-robot-data
+    # thinned to the tf rate: a command 10 ms later brings joint states but no new /tf
+    later = {o.topic for o in st.feed(*_command(t + 10_000_000, names, 1))}
+    assert "/foxglove/robot/tiago_dual/joints" in later and "/tf" not in later
 
 
 def test_undecodable_payload_is_dropped_and_counted():

@@ -314,7 +314,10 @@ def test_every_subscriber_survives_10k_hostile_payloads(tmp_path: Path, namespac
         }
         wait_until(lambda: all((_last_stats(stats, svc) or {}).get(f"rejected.{k}", 0) >= s.invalid
                                for svc, (k, s) in expect.items()), 60, interval=0.2, what="rejection counters")
-        time.sleep(2.5)  # one more stats period: counts must not keep growing past the expectation
+        # two more stats reports of each: counts must not keep growing past the expectation
+        reports = {svc: sum(1 for _k, m, _t in list(stats) if m.service == svc) for svc in expect}
+        wait_until(lambda: all(sum(1 for _k, m, _t in list(stats) if m.service == svc) >= n + 2
+                               for svc, n in reports.items()), 30, interval=0.2, what="two more stats reports")
 
         for name, proc in procs.items():
             assert proc.alive(), f"{name} died under the flood:\n{proc.log()[-3000:]}"

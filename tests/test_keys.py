@@ -64,7 +64,7 @@ def test_wildcards_cover_their_streams():
 
 
 def test_wildcard_keys_intersect_concrete_keys_in_zenoh():
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     ke = zenoh.KeyExpr
     assert ke(keys.everything("n")).intersects(ke(keys.robot_command("n", "r")))
     assert ke(keys.all_skeletons("n")).intersects(ke(keys.skeleton("n", "s", "p")))

@@ -68,7 +68,7 @@ def test_stage_latency_counts_the_first_message_per_input_and_health_gaps():
 
 
 def test_monitor_command_writes_json_of_live_streams(tmp_path):
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     ns = f"m{uuid.uuid4().hex[:8]}"
     listen = free_port()
     profile = write_profile(tmp_path / "p.yaml", ns, free_port(), connect=[f"tcp/127.0.0.1:{listen}"])

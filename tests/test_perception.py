@@ -198,7 +198,7 @@ def test_interpreter_without_mediapipe_reports_it(tmp_path):
     from echo_model.perception.camera import CameraPoseSource
     from echo_model.perception.estimator import MediaPipeUnavailable, mediapipe_available
 
-    cv2 = pytest.importorskip("cv2")
+    import cv2
     if mediapipe_available():
         pytest.skip("this interpreter has mediapipe")
     video = tmp_path / "grey.avi"

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-cv2 = pytest.importorskip("cv2")
+import cv2  # noqa: E402  (a declared dependency)
 
 from echo_model.perception.camera import CameraPoseSource, resolve_python  # noqa: E402
 from echo_model.perception.capture import CameraError  # noqa: E402
@@ -31,7 +31,7 @@ FPS = 10.0
 
 
 def _people_images() -> tuple[np.ndarray, np.ndarray]:
-    data = pytest.importorskip("skimage.data", reason="scikit-image ships the photographs of real people used here")
+    from skimage import data  # the test extra: its photographs of real people
     astronaut = np.ascontiguousarray(data.astronaut()[:, :, ::-1])  # RGB -> BGR
     cameraman = cv2.cvtColor(data.camera(), cv2.COLOR_GRAY2BGR)
     return astronaut, cameraman

@@ -28,7 +28,7 @@ def _serialized_descriptor(source: str) -> descriptor_pb2.FileDescriptorProto:
 
 
 def test_generated_code_matches_the_proto(tmp_path: Path):
-    pytest.importorskip("grpc_tools", reason="grpcio-tools not installed; cannot regenerate the schema code")
+    import grpc_tools  # noqa: F401  (the test extra)
     from protocol.schemas.generate import generate
 
     generate(tmp_path)

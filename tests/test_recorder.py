@@ -12,7 +12,7 @@ import uuid
 import numpy as np
 import pytest
 
-zenoh = pytest.importorskip("zenoh")
+import zenoh  # noqa: E402  (a declared dependency)
 
 from mcap.reader import make_reader  # noqa: E402
 
@@ -46,14 +46,15 @@ def _publisher(session, key):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def _wait_received(session, ns, expected_total, timeout_s=10.0):
-    """Wait until the recorder's own stats say it has received `expected_total` samples."""
+def _wait_received(session, ns, expected_total, timeout_s=10.0, kinds=None):
+    """Wait until the recorder's own stats say it has received `expected_total` samples (of
+    every kind but stats and health, or of ``kinds``)."""
     seen = {}
 
     def on_stats(sample):
         st = decode(ServiceStats, sample.payload.to_bytes())
-        seen["n"] = sum(v for k, v in st.counters.items() if k.startswith("received.") and k != "received.stats"
-                        and k != "received.health")
+        seen["n"] = sum(v for k, v in st.counters.items() if k.startswith("received.") and (
+            k.split(".", 1)[1] in kinds if kinds else k not in ("received.stats", "received.health")))
         seen["counters"] = st.counters
 
     sub = session.declare_subscriber(keys.stats(ns, "recorder"), on_stats)
@@ -93,7 +94,7 @@ def test_recording_reads_back_with_official_reader_and_counts_match(tmp_path):
         counters = _wait_received(session, ns, 40 * 2 + 10 + 1 + 3 + 1)
         assert counters["dropped_undecodable.skeleton"] == 3
         token.undeclare()
-        time.sleep(0.3)
+        _wait_received(session, ns, 2, kinds=("health",))  # the token's up and down events are in
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=15) == 0, (tmp_path / "recorder.log").read_text()
     finally:

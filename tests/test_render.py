@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-cv2 = pytest.importorskip("cv2")
+import cv2  # noqa: E402  (opencv-python-headless is a declared dependency)
 
 from viz_recording_util import FPS, NS, SCENE, T0_NS, person_at, write_demo_recording  # noqa: E402
 
@@ -18,16 +18,6 @@ from echo_model.viz.video import VideoError  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.codec import encode, schema  # noqa: E402
 from protocol.messages import SkeletonFrame  # noqa: E402
-
-
-def _robot_available() -> str:
-    try:
-        from echo_model.robots.registry import get_robot
-
-        get_robot("tiago_dual")
-        return ""
-    except Exception as exc:  # noqa: BLE001 - any reason the URDF cannot be had
-        return f"tiago_dual URDF not available: {exc}"
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +214,6 @@ def test_stale_person_is_not_drawn(tmp_path):
     assert _colour_pixels(r.draw(T0_NS + 44 * dt, 44, 45), orange) == 0
 
 
-@pytest.mark.skipif(bool(_robot_available()), reason=_robot_available() or "-")
 def test_robot_is_drawn_from_fk(recording):
     path, _ = recording
     tl = load_timeline(path)

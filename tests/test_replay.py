@@ -96,7 +96,7 @@ def test_loop_restamp_and_truncated_recording(tmp_path):
 
 
 def test_echo_hri_replay_process_publishes_with_timing_under_the_profile_namespace(tmp_path):
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     path = _recording(tmp_path)
     new_ns = f"r{uuid.uuid4().hex[:8]}"
     listen = free_port()

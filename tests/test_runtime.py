@@ -149,9 +149,10 @@ def test_peers_link_directly_after_meeting_at_the_router(namespace):
         wait_until(lambda: b.session.info.zid() in set(a.session.info.peers_zid()), 5, what="direct peer link")
         pub = a.session.declare_publisher(key)
         wait_until(lambda: pub.matching_status.matching, 5, what="route")
+        router_zid = router.zid()
         router.close()
         router = None
-        time.sleep(0.3)
+        wait_until(lambda: router_zid not in set(a.session.info.routers_zid()), 10, what="the router gone")
         from protocol.codec import encode
 
         for i in range(5):

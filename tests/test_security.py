@@ -4,10 +4,12 @@ What is shown, over a real router process started from the profile:
 
 * a session without credentials, with a wrong password, without TLS, or trusting another CA
   cannot open at all;
-* an authenticated but unauthorised session (user ``intruder``) can publish scene data (so the
-  negative below is not vacuous) but its puts on ``robot/*/command`` and ``robot/*/target``
-  never reach a subscriber;
-* ``retarget`` may put targets (not commands), ``smooth`` may put commands.
+* authorisation by role: every user puts every kind of message; only each role's own kinds
+  (ingest: skeletons, tracker: external, client: intents, forecast: forecasts, retarget: targets,
+  smooth: commands; each service: its own stats) arrive, nothing of user ``intruder`` does, and
+  fake health tokens (the intruder's, another service's name) never arrive;
+* publisher-cache history (the recorder's restart recovery) passes the ACL;
+* mutual TLS as an option: without a client certificate the CA signed, no session.
 
 Certificates and passwords are generated here with the openssl CLI into ``tmp_path``: nothing
 secret is in the repository (the last test checks that too).
@@ -109,60 +111,6 @@ def _session(profile, user: str, wait_s: float = 0.0):
     from services.runtime import open_session
 
     return open_session(profile.zenoh, "service", wait_s=wait_s, service=user)
-
-
-def _command(robot: str = "tiago_dual"):
-    from protocol.messages import JointCommand
-
-    z = np.zeros(3, np.float32)
-    return JointCommand(robot=robot, joint_names=["a", "b", "c"], positions=z, velocities=z, accelerations=z,
-                        stamp_ns=time.time_ns(), input_capture_time_ns=time.time_ns(), seq=0)
-
-
-def _target(robot: str = "tiago_dual"):
-    from protocol.messages import JointTarget
-
-    return JointTarget(robot=robot, scene="room0", person="p1", joint_names=["a", "b"], fps=30.0,
-                       positions=np.zeros((4, 2), np.float32), start_time_ns=time.time_ns(),
-                       input_capture_time_ns=time.time_ns())
-
-
-def _intent():
-    from protocol.messages import Intent
-
-    return Intent(scene="room0", text="wave", issued_time_ns=time.time_ns(), source="test")
-
-
-class _Watcher:
-    """The recorder's identity subscribed to everything of the namespace."""
-
-    def __init__(self, profile) -> None:
-        from protocol import keys
-
-        self.got: list[str] = []
-        self.session = _session(profile, "recorder", wait_s=10)
-        self.sub = self.session.declare_subscriber(keys.everything(profile.namespace),
-                                                   lambda s: self.got.append(str(s.key_expr)))
-
-    def keys_seen(self, suffix: str) -> list[str]:
-        return [k for k in self.got if k.endswith(suffix)]
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
-
-
-def _put_all(session, profile, n: int = 5) -> None:
-    """Puts on command, target and intent keys, repeated (a lost first put must not decide)."""
-    from protocol import keys
-    from protocol.codec import encode
-
-    ns, robot = profile.namespace, profile.robot.name
-    for _ in range(n):
-        session.put(keys.robot_command(ns, robot), encode(_command(robot)))
-        session.put(keys.robot_target(ns, robot), encode(_target(robot)))
-        session.put(keys.intent(ns, "room0"), encode(_intent()))
-        time.sleep(0.05)
 
 
 # ----------------------------------------------------------------------------- tests

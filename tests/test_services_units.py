@@ -13,7 +13,7 @@ from services.forecast import RingBuffer, Scheduler, run_batches
 from services.ingest import Playback, load_clips, to_intergen22
 from services.profile import Scene
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402,F401  (a declared dependency)
 torch.set_num_threads(1)
 
 
@@ -164,10 +164,7 @@ def test_make_target_from_a_forecast(tmp_path):
     from echo_model.retarget import Retargeter
     from services.retarget import make_target
 
-    try:
-        rt = Retargeter.load(tiny_retarget_checkpoint(tmp_path / "rt.pt", "tiago_dual"), robot="tiago_dual")
-    except Exception as exc:  # no URDF anywhere
-        pytest.skip(f"tiago_dual robot model unavailable: {exc}")
+    rt = Retargeter.load(tiny_retarget_checkpoint(tmp_path / "rt.pt", "tiago_dual"), robot="tiago_dual")
     from echo_model.data.synthetic import generate
 
     seq = generate(1, seed=0, duration=2.0)[0]

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("zenoh", reason="eclipse-zenoh not installed")
+import zenoh  # noqa: E402,F401  (a declared dependency)
 
 from protocol import keys  # noqa: E402
 from protocol.codec import decode, encode  # noqa: E402
