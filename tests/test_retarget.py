@@ -95,6 +95,82 @@ def test_direction_distance_and_angles():
     assert angle_deg([1, 0, 0], [-1, 0, 0]) == pytest.approx(180.0)
 
 
+# --------------------------------------------------------------------------- local joint rotations
+def _random_skeleton_poses(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of one fixed skeleton (bone lengths from the template) with random bone directions."""
+    from echo_model.retarget.rotations import bone_lengths
+    from protocol.layouts import INTERGEN22_BONES
+
+    rng = np.random.default_rng(seed)
+    base = synthetic_humans(1)[0]
+    lengths = bone_lengths(base[None])[0].numpy()
+    out = np.zeros((n, 22, 3), np.float32)
+    for b, (p, c) in enumerate(INTERGEN22_BONES):  # chain order: parents come first
+        d = _unit(rng.normal(size=(n, 3)))
+        out[:, c] = out[:, p] + lengths[b] * d
+    return out, lengths
+
+
+def test_rotations_round_trip_to_positions_on_a_fixed_skeleton():
+    from echo_model.retarget.rotations import (matrix_to_rot6d, pose_to_rot6d, positions_to_rotations,
+                                               rot6d_to_matrix, rot6d_to_pose, rotations_to_positions)
+
+    poses, lengths = _random_skeleton_poses(200, seed=1)
+    rot = positions_to_rotations(poses)
+    assert rot.shape == (200, 21, 3, 3)
+    eye = torch.eye(3).expand_as(rot)
+    torch.testing.assert_close(rot.transpose(-1, -2) @ rot, eye, atol=1e-5, rtol=0)
+    assert torch.all(torch.linalg.det(rot) > 0.999)
+    torch.testing.assert_close(rotations_to_positions(rot, lengths), torch.as_tensor(poses), atol=1e-5, rtol=0)
+    x6 = pose_to_rot6d(poses)
+    assert x6.shape == (200, 126)
+    torch.testing.assert_close(rot6d_to_pose(x6, lengths), torch.as_tensor(poses), atol=1e-5, rtol=0)
+    torch.testing.assert_close(rot6d_to_matrix(matrix_to_rot6d(rot)), rot, atol=1e-5, rtol=0)
+    # Relative to the parent: bending only the left elbow changes only the forearm's rotation.
+    from protocol.layouts import INTERGEN22_BONES
+
+    moved = poses.copy()
+    moved[:, J["l_wrist"]] = poses[:, J["l_elbow"]] + np.linalg.norm(poses[:, J["l_wrist"]] - poses[:, J["l_elbow"]],
+                                                                    axis=-1, keepdims=True) * _unit(np.ones((200, 3)))
+    changed = (positions_to_rotations(moved) - rot).abs().amax(dim=(0, 2, 3)) > 1e-4
+    bone = {c: b for b, (_, c) in enumerate(INTERGEN22_BONES)}
+    assert changed[bone[J["l_wrist"]]] and changed.sum() == 1
+
+
+def test_rotations_handle_opposite_and_zero_length_bones():
+    from echo_model.retarget.rotations import REST_DIRECTIONS, minimal_rotation, positions_to_rotations, rotations_to_positions
+
+    a = torch.as_tensor(REST_DIRECTIONS, dtype=torch.float32)
+    r = minimal_rotation(a, -a)  # exactly opposite: a half turn, still a rotation
+    torch.testing.assert_close((r @ a[..., None])[..., 0], -a, atol=1e-5, rtol=0)
+    pose = synthetic_humans(1)
+    pose[0, J["l_foot"]] = pose[0, J["l_ankle"]]  # Kinect: foot copied from the ankle
+    rot = positions_to_rotations(pose)
+    from echo_model.retarget.rotations import bone_lengths
+
+    torch.testing.assert_close(rotations_to_positions(rot, bone_lengths(pose)), torch.as_tensor(pose), atol=1e-5, rtol=0)
+
+
+@needs_both
+def test_segment_directions_whole_body():
+    from echo_model.retarget.semantics import SEGMENTS, human_segment_directions, robot_segment_directions
+    from echo_model.robots import get_robot
+
+    local = synthetic_humans(4)
+    d = human_segment_directions(local)
+    assert d.shape == (4, len(SEGMENTS), 3)
+    np.testing.assert_allclose(d[:, 4], [[0, 1, 0]] * 4, atol=1e-6)  # template torso is upright
+    for name in ("tiago_dual", "jvrc1"):
+        robot = get_robot(name)
+        zero = robot_segment_directions(robot, np.zeros((1, robot.num_joints), np.float32))
+        np.testing.assert_allclose(zero[0, 4:].numpy(), [[0, 1, 0], [0, 1, 0]], atol=1e-5)  # up at q = 0
+    jvrc = get_robot("jvrc1")
+    q = np.zeros((1, jvrc.num_joints), np.float32)
+    q[0, jvrc.joint_names.index("WAIST_P")] = 0.3  # pitch forward: the torso axis leans by 0.3 rad
+    lean = robot_segment_directions(jvrc, q)[0, 4].numpy()
+    assert math.degrees(math.acos(float(lean[1]))) == pytest.approx(math.degrees(0.3), abs=0.5)
+
+
 # --------------------------------------------------------------------------- losses
 def test_reconstruction_cycle_direction_and_limit_losses():
     x = torch.randn(4, 5)

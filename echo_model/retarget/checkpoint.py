@@ -37,8 +37,12 @@ def load(path: str | Path | None = None, device: str = "cpu") -> tuple[SharedSpa
         raise CheckpointError(f"retarget checkpoint {path}: cannot read ({exc})") from exc
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"retarget checkpoint {path}: format {blob.get('format') if isinstance(blob, dict) else type(blob)!r}, expected {FORMAT!r}")
-    model = SharedSpace(SharedSpaceConfig(**blob["config"]))
-    model.load_state_dict(blob["state_dict"])
+    config = dict(blob["config"])
+    config.setdefault("human_input", "positions")  # checkpoints from before rot6d inputs
+    model = SharedSpace(SharedSpaceConfig(**config))
+    state = dict(blob["state_dict"])
+    state.setdefault("bone_lengths", model.bone_lengths.clone())  # positions-input checkpoints never use it
+    model.load_state_dict(state)
     model.to(device).eval()
     for p in model.parameters():
         p.requires_grad_(False)

@@ -7,6 +7,10 @@ limb directions instead of being normalised away: the robot cannot lean like a p
 can point its arm where the person points theirs.
 
 Limb order (fixed): left upper arm, left forearm, right upper arm, right forearm.
+Whole-body segments (:data:`SEGMENTS`) add the torso (human: pelvis → neck; robot: the torso
+link's up axis) and the head (human: neck → head; robot: the head link's up axis). A robot
+link's up axis is the body's up direction carried along by how the link has rotated from the
+robot's zero configuration, so it needs no per-robot axis convention.
 """
 
 from __future__ import annotations
@@ -17,6 +21,9 @@ import torch
 from protocol.layouts import J, INTERGEN22_JOINTS
 
 LIMBS: tuple[str, ...] = ("l_upper_arm", "l_forearm", "r_upper_arm", "r_forearm")
+SEGMENTS: tuple[str, ...] = LIMBS + ("torso", "head")
+# Segment groups reported by the evaluation (indices into SEGMENTS).
+SEGMENT_GROUPS: dict[str, tuple[int, ...]] = {"upper_arms": (0, 2), "forearms": (1, 3), "torso": (4,), "head": (5,)}
 # (from, to) intergen22 joints per limb.
 HUMAN_LIMB_JOINTS: tuple[tuple[int, int], ...] = (
     (J["l_shoulder"], J["l_elbow"]), (J["l_elbow"], J["l_wrist"]),
@@ -109,3 +116,45 @@ def angle_deg(d1, d2) -> np.ndarray:
     d2 = np.asarray(d2, dtype=np.float64)
     cos = np.clip((d1 * d2).sum(-1), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+def human_segment_directions(local):
+    """(..., 22, 3) body-frame human poses → (..., 6, 3) unit directions of :data:`SEGMENTS`."""
+    limbs = human_limb_directions(local)
+    torso = _unit(local[..., J["neck"], :] - local[..., J["pelvis"], :])
+    head = _unit(local[..., J["head"], :] - local[..., J["neck"], :])
+    if isinstance(limbs, torch.Tensor):
+        return torch.cat([limbs, torso[..., None, :], head[..., None, :]], dim=-2)
+    return np.concatenate([limbs, torso[..., None, :], head[..., None, :]], axis=-2)
+
+
+def _zero_rotations(robot) -> torch.Tensor:
+    """Root-frame rotations (2, 3, 3) of the torso and head links at q = 0 (cached on the robot)."""
+    cache = robot._chains.setdefault("_semantic_zero_rot", None)
+    if cache is None:
+        m = robot.fk_matrices(torch.zeros(1, robot.num_joints, dtype=torch.float64), robot.semantic_links[:2])
+        cache = robot._chains["_semantic_zero_rot"] = m[0, :, :3, :3]
+    return cache
+
+
+def robot_segment_directions(robot, q):
+    """(B, J) joint positions → (B, 6, 3) unit directions of :data:`SEGMENTS` in the body frame.
+
+    Differentiable in ``q`` (a tensor); numpy input gives a float32 tensor.
+    """
+    if not isinstance(q, torch.Tensor):
+        q = torch.as_tensor(np.asarray(q), dtype=torch.float32)
+    m = robot.fk_matrices(q)  # (B, 8, 4, 4) root frame
+    b2r = torch.as_tensor(robot.root_to_body, dtype=q.dtype, device=q.device)  # body = b2r @ root
+    pos = m[..., :3, 3] @ b2r.T
+    limbs = robot_limb_directions(pos)
+    up_root = b2r.T @ torch.tensor([0.0, 1.0, 0.0], dtype=q.dtype, device=q.device)
+    r0 = _zero_rotations(robot).to(dtype=q.dtype, device=q.device)  # (2, 3, 3)
+    axes = m[:, :2, :3, :3] @ (r0.transpose(-1, -2) @ up_root)[..., None]  # (B, 2, 3, 1) root frame
+    axes = _unit(axes[..., 0] @ b2r.T)
+    return torch.cat([limbs, axes], dim=1)
+
+
+def segment_distance(d1: torch.Tensor, d2: torch.Tensor) -> torch.Tensor:
+    """Pairwise semantic distance (N, M) over all segments: mean of (1 - cos), in [0, 2]."""
+    return direction_distance(d1, d2)

@@ -1,8 +1,9 @@
 """Train the shared human–robot latent space without paired data.
 
 Each step: a batch of human poses (body frame, random left/right mirror) and, per robot, a
-fresh batch of joint vectors drawn uniformly inside the limits and passed through FK. Limb
-directions from both sides feed the semantic triplet term; the other terms are per body.
+fresh batch of joint vectors drawn uniformly inside the limits and passed through FK. Segment
+directions (arms, torso, head) from both sides feed the semantic triplet term; the other terms
+are per body. Resumable: :func:`train` hands out and takes back its full state.
 """
 
 from __future__ import annotations
@@ -11,13 +12,15 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
 
 from echo_model.retarget import losses as L
 from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
-from echo_model.retarget.semantics import human_limb_directions, mirror_body, robot_limb_directions
+from echo_model.retarget.rotations import bone_lengths
+from echo_model.retarget.semantics import human_segment_directions, mirror_body, robot_segment_directions
 from echo_model.robots.urdf import RobotModel
 
 log = logging.getLogger("echo_model.retarget.train")
@@ -29,7 +32,7 @@ class LossWeights:
     robot_rec: float = 10.0
     human_rec: float = 1.0
     cycle: float = 1.0
-    direction: float = 1.0  # extension beyond ImitationNet; 0 switches it off
+    direction: float = 5.0  # extension beyond ImitationNet; 0 switches it off
     limit: float = 1.0
 
 
@@ -40,15 +43,17 @@ class TrainConfig:
     lr: float = 1e-3
     lr_final: float = 3e-5
     seed: int = 0
-    latent_dim: int = 64
+    latent_dim: int = 12
     hidden: int = 256
     layers: int = 3
+    human_input: str = "rot6d"  # "rot6d" | "positions" (see SharedSpaceConfig)
     negatives: int = 4
     min_gap: float = 0.05
     margin_scale: float = 1.0
     weights: LossWeights = field(default_factory=LossWeights)
     log_every: int = 100
     time_limit_s: float | None = None  # stop early (and say so) past this wall time
+    checkpoint_every_s: float = 120.0  # how often ``on_checkpoint`` gets a resumable state
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -64,29 +69,36 @@ class TrainResult:
 
 
 def build_model(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig) -> SharedSpace:
-    model = SharedSpace(SharedSpaceConfig(cfg.latent_dim, cfg.hidden, cfg.layers, {r.name: r.num_joints for r in robots}))
-    both = np.concatenate([human_local, mirror_body(human_local)]).reshape(-1, 66)
-    model.set_human_stats(both.mean(0), both.std(0))
+    model = SharedSpace(SharedSpaceConfig(cfg.latent_dim, cfg.hidden, cfg.layers, {r.name: r.num_joints for r in robots},
+                                          cfg.human_input))
+    both = torch.as_tensor(np.concatenate([human_local, mirror_body(human_local)]), dtype=torch.float32)
+    feats = model.human_features(both).numpy()
+    model.set_human_stats(feats.mean(0), feats.std(0), bone_lengths(both).mean(0).numpy())
     for r in robots:
         model.set_robot_limits(r.name, r.lower, r.upper)
     return model
 
 
 def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tensor, rng: np.random.Generator,
-               gen: torch.Generator, cfg: TrainConfig) -> dict[str, torch.Tensor]:
-    """All loss terms for one batch of body-frame humans (B, 22, 3); robots sampled inside."""
+               gen: torch.Generator, cfg: TrainConfig, feats: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """All loss terms for one batch of body-frame humans (B, 22, 3); robots sampled inside.
+
+    ``feats``: the humans' encoder features if already computed (training precomputes them).
+    """
     b = humans.shape[0]
-    h_dirs = human_limb_directions(humans)
-    z_h = model.encode_human(humans)
-    h_rec = model.decode_human(z_h)
-    std = model.human_std.reshape(22, 3)
-    terms = {"human_rec": L.reconstruction_loss(h_rec / std, humans / std)}
+    h_dirs = human_segment_directions(humans)
+    if feats is None:
+        feats = model.human_features(humans)
+    z_h = model.encode_human_features(feats)
+    f_rec = model.decode_human_features(z_h)
+    terms = {"human_rec": L.reconstruction_loss((f_rec - model.human_mean) / model.human_std,
+                                                (feats - model.human_mean) / model.human_std)}
     pool_z, pool_d, pool_dom = [z_h], [h_dirs], [torch.zeros(b, dtype=torch.long)]
     rrec = cyc = dirl = lim = humans.new_zeros(())
     for k, r in enumerate(robots, start=1):
         q = torch.as_tensor(r.sample(b, rng), dtype=torch.float32)
         with torch.no_grad():
-            r_dirs = robot_limb_directions(r.fk_body(q))
+            r_dirs = robot_segment_directions(r, q)
         z_r = model.encode_robot(r.name, q)
         qn_rec = model.decode_robot_normalized(r.name, z_r)
         rrec = rrec + L.reconstruction_loss(qn_rec, model.normalize_q(r.name, q))
@@ -98,7 +110,7 @@ def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tenso
         lim = lim + L.limit_penalty(qn_h)
         if cfg.weights.direction > 0:
             q_safe = model.denormalize_q(r.name, qn_h.clamp(-1.0, 1.0))
-            dirl = dirl + L.direction_loss(robot_limb_directions(r.fk_body(q_safe)), h_dirs)
+            dirl = dirl + L.direction_loss(robot_segment_directions(r, q_safe), h_dirs)
         pool_z.append(z_r)
         pool_d.append(r_dirs)
         pool_dom.append(torch.full((b,), k, dtype=torch.long))
@@ -114,36 +126,63 @@ def total_loss(terms: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
 
 
 def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
-          model: SharedSpace | None = None) -> TrainResult:
-    """Train (or continue training ``model``) for ``cfg.steps`` steps on CPU/whatever torch uses."""
+          model: SharedSpace | None = None, resume: dict | None = None,
+          on_checkpoint: Callable[[dict], None] | None = None, only_robots: bool = False) -> TrainResult:
+    """Train (or continue) for ``cfg.steps`` steps in all, or until ``cfg.time_limit_s`` (this run).
+
+    ``only_robots``: train just ``robots``' encoders/decoders inside the existing latent of
+    ``model`` (human side and other robots frozen): how a robot joins a trained shared space.
+
+    ``resume``: a state given earlier to ``on_checkpoint`` (model, optimiser, step, seconds,
+    history); training continues from its step, the LR schedule from its elapsed time.
+    ``on_checkpoint`` gets such a state every ``cfg.checkpoint_every_s`` and at the end.
+    """
     if len(human_local) < 2:
         raise ValueError(f"need at least 2 human poses to train, got {len(human_local)}")
     if not robots:
         raise ValueError("need at least one robot to train")
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + (resume["step"] if resume else 0))
     gen = torch.Generator().manual_seed(cfg.seed)
+    if only_robots and model is None:
+        raise ValueError("only_robots needs the trained shared space to add the robots to")
     model = model or build_model(robots, human_local, cfg)
+    params = [p for r in robots for p in model.robot_parameters(r.name)] if only_robots else list(model.parameters())
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    history: list[dict] = []
+    first, prior_s = 1, 0.0
+    if resume is not None:
+        model.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        first, prior_s, history = resume["step"] + 1, resume["seconds"], list(resume["history"])
+        log.info("resuming at step %d (%.0f s trained)", first, prior_s)
     model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     decay = math.log(cfg.lr_final / cfg.lr)
     humans_all = torch.as_tensor(human_local, dtype=torch.float32)
-    history: list[dict] = []
+    mirrored_all = mirror_body(humans_all)
+    with torch.no_grad():
+        feats_all, feats_mirror = model.human_features(humans_all), model.human_features(mirrored_all)
     t0 = time.perf_counter()
-    step, stopped = 0, False
+    last_ckpt = t0
+    step, stopped = first - 1, False
     running: dict[str, float] = {}
-    for step in range(1, cfg.steps + 1):
+
+    def state() -> dict:
+        return {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                "seconds": prior_s + time.perf_counter() - t0, "history": history}
+
+    for step in range(first, cfg.steps + 1):
         # Exponential decay over whichever budget (steps or wall time) runs out first.
         progress = (step - 1) / max(cfg.steps, 1)
         if cfg.time_limit_s:
-            progress = max(progress, (time.perf_counter() - t0) / cfg.time_limit_s)
+            progress = max(progress, (prior_s + time.perf_counter() - t0) / cfg.time_limit_s)
         for group in opt.param_groups:
             group["lr"] = cfg.lr * math.exp(decay * min(progress, 1.0))
         idx = torch.as_tensor(rng.integers(0, len(humans_all), cfg.batch))
-        h = humans_all[idx]
         flip = torch.as_tensor(rng.random(cfg.batch) < 0.5)
-        h = torch.where(flip[:, None, None], mirror_body(h), h)
-        terms = loss_terms(model, robots, h, rng, gen, cfg)
+        h = torch.where(flip[:, None, None], mirrored_all[idx], humans_all[idx])
+        f = torch.where(flip[:, None], feats_mirror[idx], feats_all[idx])
+        terms = loss_terms(model, robots, h, rng, gen, cfg, f)
         loss = total_loss(terms, cfg.weights)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -153,15 +192,22 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
         running["total"] = running.get("total", 0.0) + float(loss.detach())
         if step % cfg.log_every == 0 or step == cfg.steps:
             n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            row = {"step": step, "seconds": round(time.perf_counter() - t0, 1), **{k: v / n for k, v in running.items()}}
+            row = {"step": step, "seconds": round(prior_s + time.perf_counter() - t0, 1),
+                   **{k: v / n for k, v in running.items()}}
             history.append(row)
             running = {}
             log.info("step %d %.0fs total %.4f tri %.4f rrec %.4f hrec %.4f cyc %.4f dir %.4f lim %.5f", step,
                      row["seconds"], row["total"], row["triplet"], row["robot_rec"], row["human_rec"], row["cycle"],
                      row["direction"], row["limit"])
-        if cfg.time_limit_s is not None and time.perf_counter() - t0 > cfg.time_limit_s:
-            stopped = True
-            log.warning("time limit %.0fs reached at step %d of %d", cfg.time_limit_s, step, cfg.steps)
+        if on_checkpoint is not None and time.perf_counter() - last_ckpt > cfg.checkpoint_every_s:
+            on_checkpoint(state())
+            last_ckpt = time.perf_counter()
+        if cfg.time_limit_s is not None and prior_s + time.perf_counter() - t0 > cfg.time_limit_s:
+            stopped = step < cfg.steps
+            if stopped:
+                log.warning("time limit %.0fs reached at step %d of %d", cfg.time_limit_s, step, cfg.steps)
             break
+    if on_checkpoint is not None:
+        on_checkpoint(state())
     model.eval()
-    return TrainResult(model, history, step, time.perf_counter() - t0, stopped)
+    return TrainResult(model, history, step, prior_s + time.perf_counter() - t0, stopped)

@@ -116,6 +116,10 @@ class RobotModel:
         Differentiable; runs on ``q``'s device and dtype (numpy input → float32 CPU tensor).
         ``links`` defaults to :attr:`semantic_links`.
         """
+        return self.fk_matrices(q, links)[..., :3, 3]
+
+    def fk_matrices(self, q: "torch.Tensor | np.ndarray", links: tuple[str, ...] | None = None) -> "torch.Tensor":
+        """As :meth:`fk` but the full link poses (B, L, 4, 4) (orientation too: torso/head axes)."""
         import torch
 
         if not isinstance(q, torch.Tensor):
@@ -133,7 +137,7 @@ class RobotModel:
         th = template.expand(q.shape[0], -1).clone()
         th[:, cols] = q
         tf = chain.forward_kinematics(th, frame_indices=frame_cache[links])
-        return torch.stack([tf[l].get_matrix()[:, :3, 3] for l in links], dim=1)
+        return torch.stack([tf[l].get_matrix() for l in links], dim=1)
 
     def fk_body(self, q: "torch.Tensor | np.ndarray", links: tuple[str, ...] | None = None) -> "torch.Tensor":
         """As :meth:`fk`, rotated into the common body frame (x left, y up, z forward)."""

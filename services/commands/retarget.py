@@ -1,4 +1,4 @@
-"""``echo-hri retarget train|eval|demo``: the shared human–robot latent space from the CLI.
+"""``echo-hri retarget train|eval|demo|add-robot`` and ``echo-hri hri train|eval``: the shared space from the CLI.
 
 Heavy imports (torch, the model) happen inside the commands so ``--help`` stays instant.
 """
@@ -17,6 +17,7 @@ log = logging.getLogger("services.commands.retarget")
 
 DEFAULT_TRAIN_DATA = "sbu?split=train;synthetic?n=100&fps=10"
 DEFAULT_EVAL_DATA = "sbu?split=test"
+DEFAULT_TRAIN_EVAL_DATA = "sbu?split=val"  # choices are made on val; test is evaluated once, by `retarget eval`
 
 
 def _register_configs(configs: list[Path] | None) -> None:
@@ -37,6 +38,23 @@ def _write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=2) + "\n")
 
 
+def _echo_metrics(res: dict) -> None:
+    """One block per robot: whole-body errors, the IK reference beside them, joint MSE."""
+    def line(m: dict) -> str:
+        seg = "  ".join(f"{k} {v['mean']:.1f}/{v['p90']:.1f}" for k, v in m["segments"].items())
+        return f"arms {m['limb_direction_error_deg']['mean']:.2f}  {seg}  (deg mean/p90)"
+
+    typer.echo(f"{res['robot']}: {res['poses']} poses, latent {res['latent_dim']}, human input {res['human_input']}, "
+               f"clamped {res['clamped_values']}")
+    typer.echo(f"  learned       {line(res)}")
+    if "ik_reference" in res:
+        ik = res["ik_reference"]
+        typer.echo(f"  IK reference  {line(ik)}  ({ik['poses']} poses, {ik['iters']} iters)")
+        typer.echo(f"  arm error / IK {res['arm_error_vs_ik']:.2f}   joint_mse_rad2 (IK poses) {res['joint_mse_rad2']:.5f}")
+    typer.echo(f"  joint_mse_uniform_rad2 {res['joint_mse_uniform_rad2']:.5f}   mid-range pose arms "
+               f"{res['reference']['mid_range_pose']['mean']:.1f}")
+
+
 def register(app: typer.Typer) -> None:
     rt = typer.Typer(help="Shared human–robot latent space: train, evaluate, demo.", no_args_is_help=True)
 
@@ -49,9 +67,13 @@ def register(app: typer.Typer) -> None:
         batch: int = typer.Option(256, "--batch", min=2, help="Human poses per step (and robot samples per robot)."),
         seed: int = typer.Option(0, "--seed"),
         lr: float = typer.Option(1e-3, "--lr"),
-        direction_weight: float = typer.Option(1.0, "--direction-weight", help="FK limb-direction term (0 = pure ImitationNet-style losses)."),
-        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget in seconds: the LR schedule follows it and training stops there (reported)."),
-        eval_data: str = typer.Option(DEFAULT_EVAL_DATA, "--eval-data", help="Held-out human data to evaluate on after training ('' skips)."),
+        direction_weight: float = typer.Option(5.0, "--direction-weight", help="FK segment-direction term (0 = pure ImitationNet-style losses)."),
+        latent_dim: int = typer.Option(12, "--latent-dim", min=1, help="Shared latent size (below the smallest robot's joint count: it compresses)."),
+        human_input: str = typer.Option("rot6d", "--human-input", help="Human side: rot6d (local bone rotations) | positions."),
+        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget in seconds over all resumed runs: the LR schedule follows it and training stops there (reported)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt (written every 2 min while training)."),
+        eval_data: str = typer.Option(DEFAULT_TRAIN_EVAL_DATA, "--eval-data", help="Held-out human data to evaluate on after training ('' skips)."),
+        ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="IK reference poses in that evaluation (default all, 0 skips)."),
         threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
         robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
         robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
@@ -73,12 +95,27 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter("no robot named", param_hint="--robots")
         models = [get_robot(n, robot_path) for n in names]
         humans = human_poses(data)
-        cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit,
-                          weights=LossWeights(direction=direction_weight))
-        res = train(models, humans, cfg)
+        cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit, latent_dim=latent_dim,
+                          human_input=human_input, weights=LossWeights(direction=direction_weight))
+        partial = out.with_suffix(".partial.pt")
+        state = None
+        if resume:
+            if not partial.is_file():
+                raise typer.BadParameter(f"{partial}: no such file to resume from", param_hint="--resume")
+            state = torch.load(partial, map_location="cpu", weights_only=True)
+            if state.get("train_config", {}).get("latent_dim") != latent_dim or state["train_config"].get("human_input") != human_input:
+                raise typer.BadParameter(f"{partial} was trained with {state.get('train_config')}; pass the same options",
+                                         param_hint="--resume")
+
+        def save_partial(st: dict) -> None:
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({**st, "train_config": cfg.to_dict()}, partial)
+
+        res = train(models, humans, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "retarget", "train", "--robots", robots, "--out", str(out), "--data", data,
                    "--steps", str(steps), "--batch", str(batch), "--seed", str(seed), "--lr", str(lr),
-                   "--direction-weight", str(direction_weight), "--eval-data", eval_data, "--threads", str(threads)]
+                   "--direction-weight", str(direction_weight), "--latent-dim", str(latent_dim),
+                   "--human-input", human_input, "--eval-data", eval_data, "--threads", str(threads)]
         if time_limit is not None:
             command += ["--time-limit", str(time_limit)]
         if robot_path:
@@ -93,12 +130,11 @@ def register(app: typer.Typer) -> None:
         metrics = {}
         if eval_data:
             for m in models:
-                metrics[m.name] = evaluate(Retargeter(res.model, m), eval_data)
+                metrics[m.name] = evaluate(Retargeter(res.model, m), eval_data, ik_poses=ik_poses)
         _write_json(out.with_suffix(".json"), {**meta, "metrics": metrics, "history": res.history})
         typer.echo(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) after {res.steps_done} steps in {res.seconds:.0f} s")
-        for name, m in metrics.items():
-            d = m["limb_direction_error_deg"]
-            typer.echo(f"{name}: joint_mse {m['joint_mse_rad2']:.4f} rad^2, limb direction error mean {d['mean']:.1f} deg, p90 {d['p90']:.1f} deg ({m['poses']} poses)")
+        for m in metrics.values():
+            _echo_metrics(m)
 
     @rt.command("eval")
     def eval_cmd(
@@ -107,12 +143,13 @@ def register(app: typer.Typer) -> None:
         checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Default: the shipped checkpoint."),
         json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here."),
         robot_poses: int = typer.Option(5000, "--robot-poses", min=1, help="Held-out sampled robot poses for joint MSE."),
-        ik_poses: int = typer.Option(0, "--ik-poses", min=0, help="Also run the per-pose IK optimiser on this many poses."),
+        ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="Per-pose IK reference on this many poses (default all; 0 skips it and joint_mse_rad2)."),
+        ik_iters: int = typer.Option(100, "--ik-iters", min=1, help="Adam iterations of the IK reference."),
         seed: int = typer.Option(12345, "--seed"),
         robot_path: Optional[str] = typer.Option(None, "--robot-path"),
         robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
     ) -> None:
-        """Joint MSE (robot auto-encoding) and limb-direction error (human → robot) of a checkpoint."""
+        """Whole-body segment errors (human → robot) beside a per-pose IK reference, and joint MSE."""
         import torch
 
         from echo_model.retarget.evaluate import evaluate
@@ -121,19 +158,11 @@ def register(app: typer.Typer) -> None:
         torch.set_num_threads(1)
         _register_configs(robot_config)
         rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
-        res = evaluate(rt_, data, robot_poses=robot_poses, seed=seed, ik_poses=ik_poses)
+        res = evaluate(rt_, data, robot_poses=robot_poses, seed=seed, ik_poses=ik_poses, ik_iters=ik_iters)
         res["checkpoint"] = str(checkpoint) if checkpoint else "default"
         if json_out:
             _write_json(json_out, res)
-        d = res["limb_direction_error_deg"]
-        typer.echo(f"{res['robot']}: joint_mse_rad2 {res['joint_mse_rad2']:.5f}  limb_direction_error_deg "
-                   f"mean {d['mean']:.2f} p90 {d['p90']:.2f}  poses {res['poses']}  clamped {res['clamped_values']}")
-        ref = res["reference"]
-        typer.echo(f"  reference mid-range pose: mean {ref['mid_range_pose']['mean']:.2f} p90 {ref['mid_range_pose']['p90']:.2f}")
-        if "ik_optimiser" in ref:
-            ik = ref["ik_optimiser"]
-            typer.echo(f"  reference IK optimiser ({ik['poses']} poses, {ik['iters']} iters): mean {ik['mean']:.2f} p90 {ik['p90']:.2f}"
-                       f" (learned on the same poses: {ik['learned_on_same_poses']['mean']:.2f})")
+        _echo_metrics(res)
 
     @rt.command("demo")
     def demo_cmd(
@@ -182,4 +211,138 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"wrote {out / 'trajectory.json'}, {out / 'trajectory.npz'}, {strip} "
                    f"({len(res.positions)} frames, {res.clamped} values clamped, mean limb direction error {err.mean():.1f} deg)")
 
+    @rt.command("add-robot")
+    def add_robot_cmd(
+        robot: str = typer.Option(..., "--robot", help="The new robot's name (registered by --robot-config)."),
+        out: Path = typer.Option(..., "--out", help="Shared-space checkpoint to write: the old one plus this robot."),
+        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Trained shared space to join (default: shipped)."),
+        data: str = typer.Option(DEFAULT_TRAIN_DATA, "--data", help="Human poses for the semantic terms."),
+        steps: int = typer.Option(3000, "--steps", min=1),
+        batch: int = typer.Option(256, "--batch", min=2),
+        time_limit: Optional[float] = typer.Option(None, "--time-limit"),
+        seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(1, "--threads", min=1),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+    ) -> None:
+        """Train a new robot's encoder/decoder into an existing latent (human side, other robots and ECHO untouched)."""
+        import torch
+
+        from echo_model.retarget import checkpoint as ck
+        from echo_model.retarget.data import human_poses
+        from echo_model.retarget.train import LossWeights, TrainConfig, train
+        from echo_model.robots import get_robot
+
+        torch.set_num_threads(threads)
+        _register_configs(robot_config)
+        space, table, meta = ck.load(checkpoint)
+        new = get_robot(robot, robot_path)
+        space.add_robot(new.name, new.num_joints)
+        space.set_robot_limits(new.name, new.lower, new.upper)
+        base = meta.get("train_config", {})
+        cfg = TrainConfig(steps=steps, batch=batch, seed=seed, time_limit_s=time_limit, latent_dim=space.config.latent_dim,
+                          hidden=space.config.hidden, layers=space.config.layers, human_input=space.config.human_input,
+                          weights=LossWeights(**base["weights"]) if "weights" in base else LossWeights())
+        res = train([new], human_poses(data), cfg, model=space, only_robots=True)
+        meta = {**meta, "added_robots": [*meta.get("added_robots", []), {
+            "robot": new.name, "steps_done": res.steps_done, "train_seconds": round(res.seconds, 1),
+            "from": str(checkpoint or "default"), "data": data}]}
+        ck.save(out, res.model, {**table, **_robot_table([new])}, meta)
+        typer.echo(f"wrote {out}: {sorted(res.model.config.robots)} after {res.steps_done} steps in {res.seconds:.0f} s")
+
     app.add_typer(rt, name="retarget")
+
+    hri = typer.Typer(help="The robot as an agent of the forecast, in the shared space.", no_args_is_help=True)
+
+    @hri.command("train")
+    def hri_train_cmd(
+        out: Path = typer.Option(..., "--out", help="Shared-space ECHO checkpoint (.pt); a .json beside it."),
+        data: str = typer.Option("sbu?split=train", "--data", help="Human–human data (no robot is ever seen)."),
+        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Frozen shared space (default: shipped)."),
+        steps: int = typer.Option(20000, "--steps", min=1),
+        batch: int = typer.Option(64, "--batch", min=1),
+        d_model: int = typer.Option(64, "--d-model", min=8),
+        layers: int = typer.Option(1, "--layers", min=1, help="Self-attention layers and refinement iterations."),
+        lr: float = typer.Option(1e-3, "--lr"),
+        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget over all resumed runs."),
+        resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt."),
+        seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(1, "--threads", min=1),
+    ) -> None:
+        """Train ECHO on frozen shared-space tokens of two humans."""
+        import torch
+
+        from echo_model.data.spec import load
+        from echo_model.data.windows import make_windows
+        from echo_model.retarget import checkpoint as ck
+        from echo_model.retarget import shared_train as st
+        from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
+
+        torch.set_num_threads(threads)
+        space, _, _ = ck.load(checkpoint)
+        fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers)
+        model = SharedForecaster(space, fcfg)
+        w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
+        cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit)
+        partial = out.with_suffix(".partial.pt")
+        state = torch.load(partial, map_location="cpu", weights_only=True) if resume and partial.is_file() else None
+        if resume and state is None:
+            raise typer.BadParameter(f"{partial}: no such file to resume from", param_hint="--resume")
+
+        def save_partial(stt: dict) -> None:
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            torch.save(stt, partial)
+
+        summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
+        command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
+                   "--d-model", str(d_model), "--layers", str(layers), "--lr", str(lr), "--seed", str(seed),
+                   "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
+                   ["--checkpoint", str(checkpoint)] if checkpoint else [])
+        meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),
+                "train_config": cfg.to_dict(), "torch_threads": threads,
+                **{k: v for k, v in summary.items() if k != "history"}}
+        st.save(out, model, meta)
+        _write_json(out.with_suffix(".json"), {**meta, "history": summary["history"]})
+        typer.echo(f"wrote {out} after {summary['steps_done']} steps in {summary['train_seconds']:.0f} s")
+
+    @hri.command("eval")
+    def hri_eval_cmd(
+        robot: str = typer.Option(..., "--robot", help="Robot standing in for person 1."),
+        data: str = typer.Option(..., "--data", help="Two-person data spec, e.g. 'sbu?split=test'."),
+        json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here."),
+        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Shared space (default: shipped)."),
+        shared: Optional[Path] = typer.Option(None, "--shared", help="Shared-space ECHO (default: shipped)."),
+        echo: Optional[str] = typer.Option(None, "--echo", help="xyz ECHO for forecast_then_retarget (default: shipped; 'none' skips)."),
+        stride: int = typer.Option(1, "--stride", min=1),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+    ) -> None:
+        """shared vs forecast_then_retarget on real dyads with person 1 replaced by the robot."""
+        import torch
+
+        from echo_model.retarget import shared_train as st
+        from echo_model.retarget.hri_eval import evaluate_hri
+        from echo_model.retarget.retargeter import Retargeter
+
+        torch.set_num_threads(1)
+        _register_configs(robot_config)
+        rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
+        model, _ = st.load(shared, rt_.model)
+        fc = None
+        if (echo or "").lower() != "none":
+            from echo_model.forecaster import Forecaster
+
+            fc = Forecaster.load(echo)
+        res = evaluate_hri(rt_, model, data, fc, stride=stride)
+        res["checkpoint"] = str(checkpoint or "default")
+        res["shared_checkpoint"] = str(shared or "default")
+        if json_out:
+            _write_json(json_out, res)
+        typer.echo(f"{res['robot']}: {res['windows']} windows, horizons {res['horizons_s']} s")
+        for name, m in res["methods"].items():
+            typer.echo(f"  {name:<24} limb_dir_deg {m['limb_direction_error_deg']}  joint_rmse_rad {m['joint_rmse_rad']}"
+                       f"  human_jpe_mm {m['human_jpe_mm']}")
+        for name, m in res["both_humans_seen"].items():
+            typer.echo(f"  both humans seen, {name:<10} human_jpe_mm {m['human_jpe_mm']}")
+
+    app.add_typer(hri, name="hri")

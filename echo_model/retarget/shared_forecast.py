@@ -1,0 +1,180 @@
+"""ECHO in the shared human–robot space (paper §III-B/C): a robot is just another agent.
+
+Every agent's frame becomes one token of the frozen shared space: a human pose goes in through
+the human encoder (its body-frame pose), a robot's joint angles through that robot's encoder;
+where the agent stands (root position, facing) is appended. ECHO's pose encoder is a trainable
+projection of that token, its decoder a projection back, and the frozen human or robot decoder
+turns the forecast token into a pose or into joint angles (clamped into the limits). Training
+sees human–human data only; a robot added to the shared space later forecasts with no
+retraining here, because both sides meet in the latent.
+
+The ECHO trunk (:class:`echo_model.model.EchoModel`) runs unchanged on these tokens (packed as
+(K, 3) "joints", its person-frame and centring switched off: the scene frame is applied here,
+before the frozen encoders), with its residual to the last observed token.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor, nn
+
+from echo_model.model import EchoConfig, EchoModel, from_frame, person_frame, to_frame
+from echo_model.retarget.model import SharedSpace
+from protocol.layouts import J
+
+ROOT_DIM = 5  # pelvis xyz + facing (forward x, forward z) in the scene frame
+_L_HIP, _R_HIP, _L_SH, _R_SH, _PELVIS = J["l_hip"], J["r_hip"], J["l_shoulder"], J["r_shoulder"], J["pelvis"]
+
+
+@dataclass(frozen=True)
+class SharedForecastConfig:
+    observe: int = 15
+    horizon: int = 45
+    d_model: int = 96
+    n_heads: int = 4
+    n_self_layers: int = 2
+    n_temporal_mlp: int = 2
+    n_refine: int = 2
+    dropout: float = 0.1
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
+    """(..., 22, 3) poses (Y up) → unit forward (..., 2) as (x, z) and rotation rows (..., 3, 3) [left, up, forward]."""
+    across = (poses[..., _L_HIP, :] - poses[..., _R_HIP, :]) + (poses[..., _L_SH, :] - poses[..., _R_SH, :])
+    lx, lz = across[..., 0], across[..., 2]
+    n = torch.sqrt(lx * lx + lz * lz).clamp_min(1e-6)
+    lx, lz = lx / n, lz / n
+    fwd = torch.stack([-lz, lx], dim=-1)  # forward = left × up
+    return fwd, rotation_from_forward(fwd)
+
+
+def rotation_from_forward(fwd: Tensor) -> Tensor:
+    """(..., 2) forward (x, z) → (..., 3, 3) world→body rows [left, up, forward] (left = up × forward)."""
+    fwd = fwd / fwd.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    fx, fz = fwd[..., 0], fwd[..., 1]
+    zero, one = torch.zeros_like(fx), torch.ones_like(fx)
+    return torch.stack([torch.stack([fz, zero, -fx], -1), torch.stack([zero, one, zero], -1),
+                        torch.stack([fx, zero, fz], -1)], dim=-2)
+
+
+class TokenEncoder(nn.Module):
+    """ECHO's pose encoder on shared-space tokens: (..., K, 3) packed token → (..., D)."""
+
+    def __init__(self, token_dim: int, d_model: int) -> None:
+        super().__init__()
+        self.token_dim = token_dim
+        self.net = nn.Sequential(nn.Linear(token_dim, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, d_model))
+
+    def forward(self, packed: Tensor) -> Tensor:
+        return self.net(packed.flatten(-2)[..., :self.token_dim])
+
+
+class TokenDecoder(nn.Module):
+    """ECHO's pose decoder on shared-space tokens: (..., D) → (..., K, 3) packed token change."""
+
+    def __init__(self, token_dim: int, packed_joints: int, d_model: int) -> None:
+        super().__init__()
+        self.token_dim, self.packed_joints = token_dim, packed_joints
+        self.net = nn.Sequential(nn.Linear(d_model, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, token_dim))
+        nn.init.zeros_(self.net[-1].weight)  # with the residual: training starts at "nothing moves"
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, h: Tensor) -> Tensor:
+        out = self.net(h)
+        pad = self.packed_joints * 3 - self.token_dim
+        return nn.functional.pad(out, (0, pad)).unflatten(-1, (self.packed_joints, 3))
+
+
+class SharedForecaster(nn.Module):
+    """Frozen shared space + an ECHO trunk over its tokens, for two agents (human or robot)."""
+
+    def __init__(self, space: SharedSpace, config: SharedForecastConfig | None = None) -> None:
+        super().__init__()
+        self.config = c = config or SharedForecastConfig()
+        self.space = space.eval()
+        for p in self.space.parameters():
+            p.requires_grad_(False)
+        self.token_dim = space.config.latent_dim + ROOT_DIM
+        self.packed_joints = math.ceil(self.token_dim / 3)
+        ecfg = EchoConfig(num_joints=self.packed_joints, observe=c.observe, horizon=c.horizon, d_model=c.d_model,
+                          n_heads=c.n_heads, n_self_layers=c.n_self_layers, n_temporal_mlp=c.n_temporal_mlp,
+                          n_refine=c.n_refine, dropout=c.dropout, use_text=False, use_dct=False,
+                          residual_last_pose=True, person_frame=False, center_persons=False)
+        self.echo = EchoModel(ecfg, TokenEncoder(self.token_dim, c.d_model),
+                              TokenDecoder(self.token_dim, self.packed_joints, c.d_model))
+
+    def train(self, mode: bool = True) -> "SharedForecaster":
+        super().train(mode)
+        self.space.eval()  # frozen, always
+        return self
+
+    # ------------------------------------------------------------------ tokens
+    def human_tokens(self, poses: Tensor) -> Tensor:
+        """(B, T, 22, 3) scene-frame poses → (B, T, token_dim)."""
+        fwd, rot = facing(poses)
+        pelvis = poses[..., _PELVIS, :]
+        local = torch.einsum("btij,btkj->btki", rot, poses - pelvis[..., None, :])
+        b, t = poses.shape[:2]
+        z = self.space.encode_human(local.reshape(b * t, 22, 3)).reshape(b, t, -1)
+        return torch.cat([z, pelvis, fwd], dim=-1)
+
+    def robot_tokens(self, robot: str, q: Tensor, root: Tensor, fwd: Tensor) -> Tensor:
+        """(B, T, J) joint angles + scene-frame root (B, T, 3) and forward (B, T, 2) → (B, T, token_dim)."""
+        b, t = q.shape[:2]
+        z = self.space.encode_robot(robot, q.reshape(b * t, -1)).reshape(b, t, -1)
+        return torch.cat([z, root, fwd / fwd.norm(dim=-1, keepdim=True).clamp_min(1e-6)], dim=-1)
+
+    def human_pose(self, tokens: Tensor) -> Tensor:
+        """(B, T, token_dim) → (B, T, 22, 3) scene-frame poses through the frozen human decoder."""
+        b, t = tokens.shape[:2]
+        lat = self.space.config.latent_dim
+        local = self.space.decode_human(tokens[..., :lat].reshape(b * t, lat)).reshape(b, t, 22, 3)
+        local = local - local[..., _PELVIS:_PELVIS + 1, :]
+        rot = rotation_from_forward(tokens[..., lat + 3:lat + 5])
+        return torch.einsum("btji,btkj->btki", rot, local) + tokens[..., None, lat:lat + 3]
+
+    def robot_joints(self, robot: str, tokens: Tensor) -> Tensor:
+        """(B, T, token_dim) → (B, T, J) joint angles (unclamped) through the frozen robot decoder."""
+        b, t = tokens.shape[:2]
+        lat = self.space.config.latent_dim
+        return self.space.decode_robot(robot, tokens[..., :lat].reshape(b * t, lat)).reshape(b, t, -1)
+
+    # ------------------------------------------------------------------ forecast
+    def forward_tokens(self, tokens: Tensor) -> Tensor:
+        """(B, 2, To, token_dim) → (B, 2, H, token_dim) forecast tokens."""
+        packed = nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
+        out = self.echo(packed, need_ind=False)["pred"]
+        return out.flatten(-2)[..., :self.token_dim]
+
+    @staticmethod
+    def scene_frame(human_obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Frame of the human (person 0) at its last observed pose: (origin (B, 3), rotation (B, 3, 3))."""
+        return person_frame(human_obs[:, None])
+
+    def forecast_humans(self, obs: Tensor) -> Tensor:
+        """Two humans (B, 2, To, 22, 3) world → (B, 2, H, 22, 3) world (the training task)."""
+        origin, rot = self.scene_frame(obs[:, 0])
+        x = to_frame(obs, origin, rot)
+        tok = torch.stack([self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])], dim=1)
+        pred = self.forward_tokens(tok)
+        poses = torch.stack([self.human_pose(pred[:, 0]), self.human_pose(pred[:, 1])], dim=1)
+        return from_frame(poses, origin, rot), pred
+
+    def forecast_with_robot(self, human_obs: Tensor, robot: str, robot_q: Tensor, robot_root: Tensor,
+                            robot_forward: Tensor) -> tuple[Tensor, Tensor]:
+        """Human (B, To, 22, 3) world + robot past joints (B, To, J) with its root (B, To, 3) and
+        forward (B, To, 2), world → (human forecast (B, H, 22, 3) world, robot joints (B, H, J) unclamped)."""
+        origin, rot = self.scene_frame(human_obs)
+        x = to_frame(human_obs, origin, rot)
+        root = to_frame(robot_root, origin, rot)
+        f3 = torch.stack([robot_forward[..., 0], torch.zeros_like(robot_forward[..., 0]), robot_forward[..., 1]], -1)
+        f3 = torch.einsum("bij,btj->bti", rot, f3)
+        tok = torch.stack([self.human_tokens(x), self.robot_tokens(robot, robot_q, root, f3[..., [0, 2]])], dim=1)
+        pred = self.forward_tokens(tok)
+        return from_frame(self.human_pose(pred[:, 0]), origin, rot), self.robot_joints(robot, pred[:, 1])

@@ -1,0 +1,197 @@
+"""Train the shared-space ECHO (:mod:`echo_model.retarget.shared_forecast`) on human–human windows.
+
+The shared space stays frozen; only the ECHO trunk and its token projections learn. Loss: the
+decoded future poses against the true ones (mean joint distance over valid joints, as JPE) plus
+the forecast tokens against the tokens of the true future. Resumable like the retargeter's
+training (a state every ``checkpoint_every_s``); stops at ``time_limit_s``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from echo_model.model import to_frame
+from echo_model.retarget.model import SharedSpace
+from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
+
+log = logging.getLogger("echo_model.retarget.shared_train")
+FORMAT = "echo-hri-shared-forecast/1"
+DEFAULT_SHARED_FORECAST = Path(__file__).resolve().parents[1] / "weights" / "shared_forecast_default.pt"
+
+
+@dataclass
+class SharedTrainConfig:
+    steps: int = 20000
+    batch: int = 64
+    lr: float = 1e-3
+    lr_final: float = 3e-5
+    seed: int = 0
+    token_weight: float = 1.0
+    time_limit_s: float | None = None
+    checkpoint_every_s: float = 120.0
+    log_every: int = 50
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def human_fingerprint(space: SharedSpace) -> str:
+    """Hash of the human encoder/decoder: a forecaster fits any shared space that shares them."""
+    h = hashlib.sha256()
+    for k, v in sorted(space.state_dict().items()):
+        if k.startswith(("human_", "bone_lengths")):
+            h.update(k.encode())
+            h.update(v.detach().cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class TokenWindows:
+    """Windows turned into frozen-space tokens once (both role assignments: person 0 first, swapped)."""
+
+    obs: torch.Tensor  # (2, N, 2, To, F)   [variant, window, agent, frame, token]
+    fut: torch.Tensor  # (2, N, 2, H, F)
+    fut_pose: torch.Tensor  # (2, N, 2, H, 22, 3) scene frame
+    fut_valid: torch.Tensor  # (2, N, 2, H, 22)
+
+
+@torch.no_grad()
+def tokenize(model: SharedForecaster, windows, chunk: int = 256) -> TokenWindows:
+    obs_all = torch.as_tensor(windows.obs, dtype=torch.float32)
+    fut_all = torch.as_tensor(windows.fut, dtype=torch.float32)
+    valid = torch.as_tensor(windows.fut_valid)
+    out: dict[str, list] = {"obs": [], "fut": [], "pose": [], "valid": []}
+    for flip in (False, True):
+        o_v, f_v, p_v = [], [], []
+        for i in range(0, len(obs_all), chunk):
+            o, f = obs_all[i:i + chunk], fut_all[i:i + chunk]
+            if flip:
+                o, f = o.flip(1), f.flip(1)
+            origin, rot = model.scene_frame(o[:, 0])
+            xo, xf = to_frame(o, origin, rot), to_frame(f, origin, rot)
+            o_v.append(torch.stack([model.human_tokens(xo[:, 0]), model.human_tokens(xo[:, 1])], 1))
+            f_v.append(torch.stack([model.human_tokens(xf[:, 0]), model.human_tokens(xf[:, 1])], 1))
+            p_v.append(xf)
+        out["obs"].append(torch.cat(o_v))
+        out["fut"].append(torch.cat(f_v))
+        out["pose"].append(torch.cat(p_v))
+        out["valid"].append(valid.flip(1) if flip else valid)
+    return TokenWindows(torch.stack(out["obs"]), torch.stack(out["fut"]), torch.stack(out["pose"]),
+                        torch.stack(out["valid"]))
+
+
+def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
+               fut_valid: torch.Tensor, frames: torch.Tensor, token_weight: float) -> dict[str, torch.Tensor]:
+    """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``."""
+    pred = model.forward_tokens(obs_tok)  # (B, 2, H, F)
+    fm = fut_valid.any(dim=-1).float()[..., None]  # frames with any real joint (not padding)
+    tok = (((pred - fut_tok) ** 2) * fm).sum() / (fm.sum() * pred.shape[-1]).clamp_min(1.0)
+    sub = pred[:, :, frames]  # (B, 2, k, F)
+    b = sub.shape[0]
+    poses = model.human_pose(sub.reshape(b * 2, len(frames), -1)).reshape(b, 2, len(frames), 22, 3)
+    err = (poses - fut_pose[:, :, frames]).norm(dim=-1)
+    m = fut_valid[:, :, frames].float()
+    pose = (err * m).sum() / m.sum().clamp_min(1.0)
+    return {"pose_m": pose, "token": tok, "total": pose + token_weight * tok}
+
+
+def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resume: dict | None = None,
+                 on_checkpoint: Callable[[dict], None] | None = None, pose_frames: int = 8) -> dict:
+    """Train on ``windows`` (:class:`echo_model.data.windows.Windows`, two persons). Returns a summary."""
+    if len(windows) == 0:
+        raise ValueError("no training windows")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + (resume["step"] if resume else 0))
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=1e-4)
+    first, prior_s, history = 1, 0.0, []
+    if resume is not None:
+        model.echo.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        first, prior_s, history = resume["step"] + 1, resume["seconds"], list(resume["history"])
+    tw = tokenize(model, windows)
+    n, horizon = tw.obs.shape[1], tw.fut.shape[3]
+    decay = math.log(cfg.lr_final / cfg.lr)
+    model.train()
+    t0 = last = time.perf_counter()
+    step = first - 1
+    running: dict[str, float] = {}
+
+    def state() -> dict:
+        return {"model": model.echo.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                "seconds": prior_s + time.perf_counter() - t0, "history": history}
+
+    stopped = False
+    for step in range(first, cfg.steps + 1):
+        progress = (step - 1) / cfg.steps
+        if cfg.time_limit_s:
+            progress = max(progress, (prior_s + time.perf_counter() - t0) / cfg.time_limit_s)
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * math.exp(decay * min(progress, 1.0))
+        idx = torch.as_tensor(rng.integers(0, n, cfg.batch))
+        var = int(rng.random() < 0.5)  # the two persons are interchangeable: swap roles half the time
+        frames = torch.as_tensor(np.sort(rng.choice(horizon, min(pose_frames, horizon), replace=False)))
+        terms = loss_terms(model, tw.obs[var, idx], tw.fut[var, idx], tw.fut_pose[var, idx], tw.fut_valid[var, idx],
+                           frames, cfg.token_weight)
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        for k, t in terms.items():
+            running[k] = running.get(k, 0.0) + float(t.detach())
+        if step % cfg.log_every == 0:
+            row = {"step": step, "seconds": round(prior_s + time.perf_counter() - t0, 1),
+                   **{k: val / cfg.log_every for k, val in running.items()}}
+            history.append(row)
+            running = {}
+            log.info("step %d %.0fs pose %.1f mm token %.4f", step, row["seconds"], 1000 * row["pose_m"], row["token"])
+        if on_checkpoint is not None and time.perf_counter() - last > cfg.checkpoint_every_s:
+            on_checkpoint(state())
+            last = time.perf_counter()
+        if cfg.time_limit_s is not None and prior_s + time.perf_counter() - t0 > cfg.time_limit_s:
+            stopped = step < cfg.steps
+            break
+    if on_checkpoint is not None:
+        on_checkpoint(state())
+    model.eval()
+    return {"steps_done": step, "train_seconds": round(prior_s + time.perf_counter() - t0, 1), "stopped_early": stopped,
+            "history": history}
+
+
+def save(path: str | Path, model: SharedForecaster, meta: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": FORMAT, "config": model.config.to_dict(), "latent_dim": model.space.config.latent_dim,
+                "human_fingerprint": human_fingerprint(model.space), "state_dict": model.echo.state_dict(),
+                "meta": meta}, path)
+    return path
+
+
+def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster, dict]:
+    """A shared-space ECHO on top of ``space`` (any shared space with the same human side)."""
+    from echo_model.retarget.checkpoint import CheckpointError
+
+    path = DEFAULT_SHARED_FORECAST if path in (None, "", "default") else Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"shared forecast checkpoint {path}: no such file (made by `echo-hri hri train`)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"shared forecast checkpoint {path}: cannot read ({exc})") from exc
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"shared forecast checkpoint {path}: not {FORMAT!r}")
+    if blob["human_fingerprint"] != human_fingerprint(space):
+        raise CheckpointError(f"shared forecast checkpoint {path}: trained on another shared space's human side "
+                              f"({blob['human_fingerprint']} vs {human_fingerprint(space)})")
+    model = SharedForecaster(space, SharedForecastConfig(**blob["config"]))
+    model.echo.load_state_dict(blob["state_dict"])
+    return model.eval(), blob.get("meta", {})
