@@ -378,6 +378,7 @@ def run_with_summary(profile_path: str | Path, overrides: list[str] | None, dura
         _link_latest(recording, profile.namespace)
     report["accuracy"] = _accuracy(recording)
     report["tracking"] = _tracking(recording, profile)
+    report["intents"] = _intents(recording)
     out.write(format_summary(report) + "\n")
     out.flush()
     return report
@@ -392,6 +393,17 @@ def _link_latest(recording: Path, namespace: str) -> None:
         link.symlink_to(recording.name)
     except OSError as exc:
         log.warning("could not link %s: %s", link, exc)
+
+
+def _intents(recording: Path | None) -> list[dict[str, Any]] | None:
+    """Intents given during the run and how soon a forecast carried each (services.intent)."""
+    if recording is None or not recording.is_file():
+        return None
+    import dataclasses
+
+    from services.intent import intents_applied
+
+    return [dataclasses.asdict(r) for r in intents_applied(recording)]
 
 
 def _accuracy(recording: Path | None) -> dict[str, Any] | str:
@@ -461,6 +473,10 @@ def format_summary(report: dict[str, Any]) -> str:
         lines.append(str(acc))
     if report.get("tracking"):
         lines += format_tracking(report["tracking"])
+    if report.get("intents") is not None:
+        from services.intent import AppliedIntent, format_applied
+
+        lines += format_applied([AppliedIntent(**r) for r in report["intents"]])
     return "\n".join(lines)
 
 

@@ -148,14 +148,17 @@ def register(app: typer.Typer) -> None:
         profile: Path = typer.Option(DEMO_PROFILE, "--profile", "-p", help="Deploy profile YAML."),
         set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value."),
         wait: float = typer.Option(2.0, "--wait", help="Seconds to wait for a subscriber (a forecast worker)."),
+        timeout: float = typer.Option(5.0, "--timeout", min=0.0, help="Seconds to wait for a forecast that carries "
+                                      "the intent (0: publish and return)."),
     ) -> None:
-        """Publish a text intent for a scene; the forecaster conditions every following forecast on it."""
-        from services.launch import publish_intent
+        """Publish a text intent for a scene and wait until a forecast carries it; print how long that took."""
+        from services.intent import apply_intent
 
         prof = _load(profile, set_)
         scene_id = scene or prof.scenes[0].id
         if scene_id not in prof.scene_ids():
             _fail(f"--scene {scene_id!r}: not a scene of {profile} ({prof.scene_ids()[:8]})")
-        matched = publish_intent(prof, scene_id, text, wait)
-        typer.echo(f"intent {text!r} → scene {scene_id}"
-                   + ("" if matched else " (no forecast worker is up; the router keeps it for the next one)"))
+        result = apply_intent(prof, scene_id, text, timeout_s=timeout, wait_s=wait)
+        typer.echo(result.line(timeout))
+        if timeout > 0 and not result.applied:
+            raise typer.Exit(1)
