@@ -5,11 +5,17 @@ caches intent embeddings per distinct text (bounded, ``INTENT_CACHE``), so a 30 
 one network forward and no sentence encoding. ``warm_up`` loads the sentence encoder (seconds)
 before a service declares itself up; ``prepare_intent`` encodes a new text (~15 ms) on whatever
 thread calls it, so the thread running ``predict`` never waits for it.
+
+``runtime="onnxruntime"`` runs the same network exported to ONNX (one graph per person count,
+as the forward branches on it) in ONNX Runtime; the export is checked against torch on load
+(``RUNTIME_TOLERANCE_M``) and torch is kept if it differs. bench/inference_bench.py compares them.
 """
 
 from __future__ import annotations
 
+import io
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +26,54 @@ from echo_model.text import TEXT_DIM, TextEncoder, normalise
 
 log = logging.getLogger("echo_model.forecaster")
 INTENT_CACHE = 1024  # distinct intent texts whose embeddings are kept
+RUNTIMES = ("torch", "onnxruntime")
+RUNTIME_TOLERANCE_M = 1e-4  # an exported graph must forecast within this of torch
+
+
+class _Wrapped(torch.nn.Module):
+    """The inference call (no individual branch) as a module of tensors, for export."""
+
+    def __init__(self, model: torch.nn.Module, kind: str) -> None:
+        super().__init__()
+        self.model, self.kw = model, ({"need_ind": False} if kind == "echo" else {})
+
+    def forward(self, x: torch.Tensor, emb: torch.Tensor, has: torch.Tensor) -> torch.Tensor:
+        return self.model(x, emb, has, **self.kw)["pred"]
+
+
+class OnnxRuntimeModel:
+    """The network in ONNX Runtime: one exported graph per person count (1, 2), batch dynamic."""
+
+    def __init__(self, model: torch.nn.Module, kind: str, observe: int, joints: int, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = max(1, threads)
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        wrapped = _Wrapped(model, kind).eval()
+        self.sessions = {}
+        for p in (1, 2):
+            buf = io.BytesIO()
+            args = (torch.zeros(2, p, observe, joints, 3), torch.zeros(2, TEXT_DIM), torch.ones(2, dtype=torch.bool))
+            with warnings.catch_warnings():  # the trace fixes the branches on person count: one graph each
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                torch.onnx.export(wrapped, args, buf, input_names=["x", "emb", "has"], output_names=["pred"],
+                                  dynamic_axes={"x": {0: "b"}, "emb": {0: "b"}, "has": {0: "b"}, "pred": {0: "b"}},
+                                  opset_version=17, dynamo=False)
+            sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+            self.sessions[p] = (sess, {i.name for i in sess.get_inputs()})  # unused inputs are pruned
+
+    def __call__(self, x: np.ndarray, emb: np.ndarray, has: np.ndarray) -> np.ndarray:
+        sess, names = self.sessions[x.shape[1]]
+        feeds = {k: v for k, v in (("x", x), ("emb", emb), ("has", has)) if k in names}
+        return sess.run(None, feeds)[0]
 
 
 class Forecaster:
     """``predict(obs (B,P,To,22,3) world, intents) -> (B,P,H,22,3)`` world coordinates."""
 
-    def __init__(self, ckpt: ckpt_io.Checkpoint, device: str = "cpu", source: str = "") -> None:
+    def __init__(self, ckpt: ckpt_io.Checkpoint, device: str = "cpu", source: str = "", runtime: str = "torch") -> None:
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"forecaster: device {device!r} requested but CUDA is not available")
         self.device = device
@@ -41,14 +89,44 @@ class Forecaster:
         self._text = TextEncoder(device=device, max_cache=INTENT_CACHE)
         self._uses_text = bool(getattr(cfg, "use_text", False))
         self._zero = torch.zeros(TEXT_DIM, device=device)
+        if runtime not in RUNTIMES:
+            raise ValueError(f"forecaster: runtime {runtime!r} is not one of {list(RUNTIMES)}")
+        if runtime != "torch" and device != "cpu":
+            raise ValueError(f"forecaster: runtime {runtime!r} runs on cpu, not {device!r}")
+        self.runtime = "torch"
+        self._exported: OnnxRuntimeModel | None = None
+        if runtime == "onnxruntime":
+            self._use_onnxruntime()
+
+    def _use_onnxruntime(self) -> None:
+        """Export, check against torch on a moving two-person input, switch if they agree."""
+        exported = OnnxRuntimeModel(self.model, self.checkpoint.kind, self.observe_frames, self.num_joints,
+                                    torch.get_num_threads())
+        rng = np.random.default_rng(0)
+        base = rng.normal(0, 0.3, (1, 1, 1, self.num_joints, 3)).astype(np.float32) + np.float32([0, 1, 0])
+        drift = np.linspace(0, 0.2, self.observe_frames, dtype=np.float32)[None, None, :, None, None]
+        for p in (2, 1):
+            obs = (base + drift * rng.normal(0, 1, (3, p, 1, 1, 3))).astype(np.float32)  # (3, p, To, J, 3)
+            want = self.predict(obs)
+            self._exported = exported
+            self.runtime = "onnxruntime"
+            got = self.predict(obs)
+            self._exported, self.runtime = None, "torch"
+            err = float(np.abs(got - want).max())
+            if not err <= RUNTIME_TOLERANCE_M:
+                log.warning("onnxruntime forecasts differ from torch by %.2e m (> %.0e): keeping torch", err,
+                            RUNTIME_TOLERANCE_M)
+                return
+        self._exported, self.runtime = exported, "onnxruntime"
+        log.info("runtime onnxruntime (matches torch within %.0e m)", RUNTIME_TOLERANCE_M)
 
     @classmethod
-    def load(cls, checkpoint: str | Path | None = None, device: str = "cpu") -> "Forecaster":
+    def load(cls, checkpoint: str | Path | None = None, device: str = "cpu", runtime: str = "torch") -> "Forecaster":
         """``checkpoint=None`` (or "default") loads the shipped ``echo_default.pt``."""
         path = ckpt_io.DEFAULT_ECHO if checkpoint in (None, "", "default") else Path(checkpoint)
         ckpt = ckpt_io.load(path)
         log.info("loaded %s (%s, %d+%d frames at %g fps)", path, ckpt.kind, ckpt.config.observe, ckpt.config.horizon, ckpt.fps)
-        return cls(ckpt, device=device, source=str(path))
+        return cls(ckpt, device=device, source=str(path), runtime=runtime)
 
     @property
     def uses_text(self) -> bool:
@@ -91,6 +169,8 @@ class Forecaster:
         if len(intents) != b:
             raise ValueError(f"forecaster: {len(intents)} intents for a batch of {b} scenes")
         emb, has = self._intent_batch(intents)
+        if self._exported is not None:
+            return self._exported(np.ascontiguousarray(obs), emb.cpu().numpy(), has.cpu().numpy())
         with torch.inference_mode():
             x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
             kw = {"need_ind": False} if self.checkpoint.kind == "echo" else {}  # inference needs no L_ind branch

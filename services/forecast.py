@@ -267,7 +267,9 @@ def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> Iterator[tu
 def load_forecaster(cfg: ForecastConfig) -> Any:
     from echo_model.forecaster import Forecaster
 
-    return Forecaster.load(None if cfg.checkpoint in ("", "default") else cfg.checkpoint, device=cfg.device)
+    runtime = cfg.runtime if cfg.runtime != "auto" else ("onnxruntime" if cfg.device == "cpu" else "torch")
+    return Forecaster.load(None if cfg.checkpoint in ("", "default") else cfg.checkpoint, device=cfg.device,
+                           runtime=runtime)
 
 
 def run(profile: Profile, name: str = "forecast", duration_s: float | None = None) -> None:

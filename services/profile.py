@@ -222,6 +222,8 @@ class ForecastConfig(ServiceConfig):
     batch_window_ms: NonNegative = 3.0  # how long due scenes wait for the rest of a tick (one batch)
     max_future_ms: NonNegative = 200.0  # clock skew allowed: frames stamped further ahead are rejected
     failover_ms: Positive = 500.0  # a person's source silent this long: the next source takes over
+    # auto: onnxruntime on cpu (1.1-1.2x faster here, bench/inference_bench.py), torch on a GPU
+    runtime: Annotated[Str, AfterValidator(_one_of(("auto", "torch", "onnxruntime")))] = "auto"
 
 
 @service_kind("retarget")

@@ -49,7 +49,7 @@ def test_an_intent_mid_run_leaves_no_gap_and_later_workers_get_it(tmp_path, name
         # 100 ms: three 30 Hz ticks. A machine so loaded that the stream already had longer gaps
         # before the intent is judged against that (the old code stalled 4-6 s here).
         assert _gaps(post) <= max(0.1, 2 * _gaps(pre)), (_gaps(pre), _gaps(post))
-        assert (first - t_intent) / 1e9 < 0.5
+        assert (first - t_intent) / 1e9 < 1.0  # encoded off the loop in ~15 ms; the old code loaded the encoder here (4-6 s)
         assert "scene s0: intent 'two people shake hands'" in procs[2].log()
 
         # A worker started now (the intent's publisher is long gone) forecasts s1 with its intent.

@@ -134,3 +134,17 @@ def test_shipped_default_loads_and_is_small():
     assert ckpt_io.DEFAULT_ECHO.stat().st_size < 8 * 2**20
     ck = ckpt_io.load(ckpt_io.DEFAULT_ECHO)
     assert ck.data and ck.metrics and ck.meta.get("command")
+
+
+def test_onnxruntime_forecasts_match_torch(tmp_path):
+    path, _ = _save_tiny(tmp_path)
+    ref = Forecaster.load(path)
+    fast = Forecaster.load(path, runtime="onnxruntime")
+    assert fast.runtime == "onnxruntime" and ref.runtime == "torch"
+    rng = np.random.default_rng(1)
+    for persons in (2, 1):
+        obs = rng.normal(0, 0.3, (3, persons, 15, 22, 3)).astype(np.float32) + np.float32([0, 1, 0])
+        intents = ["two people hug", None, "wave"]
+        np.testing.assert_allclose(fast.predict(obs, intents), ref.predict(obs, intents), atol=1e-4)
+    with pytest.raises(ValueError, match="runtime 'tensorrt'"):
+        Forecaster.load(path, runtime="tensorrt")
