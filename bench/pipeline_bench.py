@@ -4,14 +4,17 @@ Part 1 — one dyad at 30 Hz, every service its own process (router, ingest, for
 smooth when installed) on this host: latency from a frame's capture to the first message of each
 stage that uses it (forecast, target, smoothed command), measured at a bench subscriber with the
 host clock. In the same run a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
-receives it, peer-to-peer) gives the floor.
+receives it, peer-to-peer) gives the floor, and the *in-process chain* runs the same stages as plain
+function calls in this process (scheduler → forecaster → retargeter → smoother → JointCommand, the
+services' own code and models, no zenoh, no codec) at 30 Hz: ``capture_to_command`` / that is the
+price of distribution.
 
 Part 2 — N concurrent two-person scenes at 30 Hz into one forecast worker: capture→forecast p99 and
 the forecast rate per N. "Keeps up" = every scene forecast at ≥ 95 % of 30 Hz and p99 below one
 frame period (33.3 ms); the table says where that stops.
 
     python bench/pipeline_bench.py [--json OUT] [--checkpoint P] [--retarget-checkpoint P] [--tiny]
-        [--seconds S] [--scales 1,8,16,32,48,64]
+        [--seconds S] [--scales 1,8,16,24,32]
 
 ``--tiny`` uses small untrained networks (same code path, smaller model) when the shipped weights
 are missing; the table says which model ran.
@@ -203,7 +206,52 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         res[f"capture_to_{kind}"] = summary([(t - c) / 1e6 for c, t in snap[kind].items()])
     res["inputs"] = len(snap["skeleton"])
     res["bare_zenoh_hop"] = summary(json.loads(hop_out.read_text()) if hop_out.exists() else [])
+    res["in_process_chain"] = in_process_chain(profile, args.seconds)
     return res
+
+
+def in_process_chain(profile_path: Path, seconds: float) -> dict:
+    """Frames → Scheduler → Forecaster → make_target → JointSmoother.update → to_command, as
+    plain calls at 30 Hz in this process with the services' own objects; ms from capture."""
+    import torch
+
+    from services.forecast import Scheduler, load_forecaster, run_batches
+    from services.ingest import load_clips
+    from services.profile import load_profile
+    from services.retarget import load_retargeter, make_target
+    from services.smooth import build_smoother, float32_bounds, to_command
+    from protocol.messages import Forecast
+
+    torch.set_num_threads(1)
+    profile = load_profile(profile_path)
+    fcfg, rcfg = profile.services["forecast"], profile.services["retarget"]
+    forecaster, retargeter = load_forecaster(fcfg), load_retargeter(rcfg, profile)
+    smoother = build_smoother(profile, "smooth")
+    bounds = float32_bounds(smoother.limits.lower, smoother.limits.upper)
+    scene = profile.scenes[0]
+    sched = Scheduler([scene], forecaster.observe_frames, fcfg.stale_after_ms, fcfg.grace_ms, fcfg.batch_window_ms,
+                      fcfg.max_future_ms, fcfg.failover_ms)
+    clip = load_clips("synthetic?n=2&seed=5&duration=6", 30.0)[0]
+    robot, person = profile.robot.name, profile.robot.stands_in_for
+    lat: list[float] = []
+    frames = int(seconds * 30) + forecaster.observe_frames + 30  # + the buffer fill and a warm-up second
+    nxt = time.monotonic()
+    for i in range(frames):
+        capture = time.time_ns()
+        for k, p in enumerate(scene.persons):
+            sched.add(scene.id, p, clip.joints[k, i % clip.num_frames], capture, i, source_id="bench")
+        for job, pred, ms, batch in run_batches(forecaster, sched.due(), fcfg.max_batch):
+            fc = Forecast(scene=job.scene, persons=job.persons, fps=forecaster.fps, joints=pred,
+                          model_id=forecaster.model_id, input_capture_time_ns=job.input_capture_ns, seq=job.seq,
+                          timings_ms={"inference": ms}, published_time_ns=time.time_ns())
+            target = make_target(retargeter, fc, robot, person)
+            cmd = smoother.update(target, time.time_ns())
+            to_command(cmd, robot, list(retargeter.joint_names), i, time.time_ns(), bounds)
+            if i >= forecaster.observe_frames + 30:
+                lat.append((time.time_ns() - capture) / 1e6)
+        nxt += 1 / 30
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    return summary(lat)
 
 
 # ----------------------------------------------------------------------------- part 2
@@ -280,7 +328,7 @@ def main() -> int:
     ap.add_argument("--retarget-checkpoint", default="default")
     ap.add_argument("--tiny", action="store_true", help="small untrained networks (when no shipped weights)")
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--scales", default="1,8,16,32,48,64")
+    ap.add_argument("--scales", default="1,8,16,24,32")
     ap.add_argument("--skip-scale", action="store_true")
     args = ap.parse_args()
     args.scales = [int(x) for x in args.scales.split(",") if x]
@@ -301,10 +349,15 @@ def main() -> int:
     hop = p1["bare_zenoh_hop"]
     fmt = lambda v: f"{'-':>8}" if v is None else f"{v:8.2f}"  # noqa: E731
     ratio = lambda a, b: None if a is None or not b else a / b  # noqa: E731
-    for k in ("bare_zenoh_hop", "capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command"):
+    for k in ("bare_zenoh_hop", "in_process_chain", "capture_to_skeleton", "capture_to_forecast", "capture_to_target",
+              "capture_to_command"):
         s = p1[k]
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
               f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
+    chain, cmd = p1["in_process_chain"], p1["capture_to_command"]
+    price = {q: ratio(cmd[q], chain[q]) for q in ("p50", "p99")}
+    print("price of distribution (capture_to_command / in_process_chain): "
+          + ", ".join(f"{q} {'-' if v is None else f'{v:.2f}x'}" for q, v in price.items()))
     p2: list[dict] = []
     if not args.skip_scale:
         print("\nPart 2 — N two-person scenes at 30 Hz into one forecast worker (batching)", flush=True)
@@ -315,7 +368,11 @@ def main() -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"checkpoint": ckpt, "retarget_checkpoint": rt_ckpt, "tiny": args.tiny,
                                          "cpu_count": os.cpu_count(), "load_average_start": load0[0],
-                                         "load_average_end": os.getloadavg()[0], "part1": p1, "part2": p2},
+                                         "load_average_end": os.getloadavg()[0],
+                                         "capture_to_command": p1["capture_to_command"],
+                                         "in_process_chain": p1["in_process_chain"],
+                                         "bare_zenoh_hop": p1["bare_zenoh_hop"],
+                                         "distribution_ratio": price, "scale": p2, "part1": p1},
                                         indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
