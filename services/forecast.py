@@ -272,13 +272,15 @@ def load_forecaster(cfg: ForecastConfig) -> Any:
                            runtime=runtime)
 
 
-def run(profile: Profile, name: str = "forecast", duration_s: float | None = None) -> None:
+def run(profile: Profile, name: str = "forecast", duration_s: float | None = None, standby: bool = False) -> None:
+    """Run forecast worker ``name``; ``standby``: as its hot standby (``services.standby``)."""
     import torch
 
     from protocol import keys
     from protocol.messages import Forecast
     from services.intents import IntentConditioner
     from services.runtime import Service
+    from services.standby import HotStandby
 
     cfg = profile.service(name)
     if not isinstance(cfg, ForecastConfig):
@@ -289,8 +291,10 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
     sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms,
                       cfg.max_future_ms, cfg.failover_ms)
     forecaster.warm_up()  # the sentence encoder loads now, not at the first intent
-    svc = Service(name, profile)
+    svc = Service(f"{name}_standby" if standby else name, profile)
     svc.start(healthy=False)
+    # A worker of a standby pair starting while the other holds the active token is the standby.
+    hot = HotStandby(svc, name, lambda: flush()) if standby or (cfg.standby and svc.alive(name)) else None
     svc.log.info("forecasting %d scene(s) %s with %s (%d→%d frames at %g fps)", len(scenes),
                  [s.id for s in scenes][:8], forecaster.model_id, forecaster.observe_frames,
                  forecaster.horizon_frames, forecaster.fps)
@@ -323,6 +327,8 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
 
     def flush() -> None:
         jobs = sched.due()
+        if hot is not None and not hot.active:
+            return  # standby: buffers and intents kept current, nothing forecast
         if not jobs:
             if sched.hold_until is not None and not held[0]:
                 held[0] = True  # one wake-up at the end of the batch window
@@ -352,7 +358,10 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         svc.subscribe(keys.intent(svc.ns, scene.id), intents.on_intent)
     svc.latch(keys.all_intents(svc.ns))
     intents.restore([s.id for s in scenes])
-    svc.declare_healthy()
+    if hot is not None:
+        hot.watch()
+        svc.log.info("hot standby for %s", name)
+    svc.declare_healthy(f"{name}_standby" if hot is not None else name)
     svc.after_drain(flush)
     svc.every(max(sched.grace_s / 2, 0.005), flush)  # scenes waiting out the grace period
     try:

@@ -111,7 +111,10 @@ class Launcher:
         names = self.profile.services_for_host(host)
         extra = extra_overrides or {}
         ordered = sorted(names, key=lambda n: 0 if self.profile.services[n].kind == "router" else 1)
-        self.children = [Child(n, self.profile.services[n].kind,
+        # A forecast entry with `standby: true` also runs its hot standby, <name>_standby.
+        ordered = [m for n in ordered for m in ([n, f"{n}_standby"] if getattr(self.profile.services[n], "standby", False)
+                                                else [n])]
+        self.children = [Child(n, self.profile.services[n.removesuffix("_standby")].kind,
                                child_command(n, self.profile_path, self.overrides + extra.get(n, [])))
                          for n in ordered]
         self._stop = threading.Event()
@@ -151,7 +154,7 @@ class Launcher:
         """Every reason this host's services cannot start, raised together (PreflightError)."""
         from services.preflight import preflight
 
-        preflight(self.profile, [c.name for c in self.children])
+        preflight(self.profile, [c.name for c in self.children if c.name in self.profile.services])
 
     def start(self) -> None:
         # The router first, then our own health session: in client mode that session can only

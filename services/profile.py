@@ -224,6 +224,7 @@ class ForecastConfig(ServiceConfig):
     failover_ms: Positive = 500.0  # a person's source silent this long: the next source takes over
     # auto: onnxruntime on cpu (1.1-1.2x faster here, bench/inference_bench.py), torch on a GPU
     runtime: Annotated[Str, AfterValidator(_one_of(("auto", "torch", "onnxruntime")))] = "auto"
+    standby: Bool = False  # also run <name>_standby: a loaded worker that takes over when this one dies
 
 
 @service_kind("retarget")

@@ -245,6 +245,7 @@ class Service:
 
     def __init__(self, name: str, profile: Profile, stats_period_s: float = 1.0, install_signals: bool = True) -> None:
         self.name = keys._chunk("service", name)
+        self.health_name = self.name  # the liveliness token's name (a standby takes over another's)
         self.profile = profile
         self.ns = profile.namespace
         self.log = logging.getLogger(f"echo.{name}")
@@ -295,10 +296,21 @@ class Service:
         self.log.info("started (ns=%s, zid=%s, mode=%s)", self.ns, self.session.zid(), role if role == "router" else self.profile.zenoh.mode)
         return self
 
-    def declare_healthy(self) -> None:
-        """The liveliness token ``echo/<ns>/health/<service>``: launcher and monitor see us up."""
+    def declare_healthy(self, name: str | None = None) -> None:
+        """The liveliness token ``echo/<ns>/health/<name>`` (default: ours): launcher and monitor
+        see us up. A new name replaces the token held so far (a standby taking over)."""
+        if name is not None and name != self.health_name:
+            if self._token is not None:
+                _quiet(self._token.undeclare)
+                self._token = None
+            self.health_name = keys._chunk("service", name)
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.name))
+            self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.health_name))
+
+    def alive(self, name: str, timeout_s: float = 1.0) -> bool:
+        """Whether some process holds the health token of service ``name`` now."""
+        replies = self.session.liveliness().get(keys.health(self.ns, name), timeout=timeout_s)
+        return any(r.ok is not None for r in replies)
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.log.info("signal %s: stopping", signal.Signals(signum).name)

@@ -53,6 +53,12 @@ def run_service(service: str, profile_path: Path, overrides: list[str], duration
     configure_logging(service)
     _positive(duration)
     profile = _load(profile_path, overrides)
+    base = service.removesuffix("_standby")
+    if service not in profile.services and getattr(profile.services.get(base), "standby", False):
+        from services import forecast  # <name>_standby: the hot standby of forecast entry <name>
+
+        forecast.run(profile, base, duration, standby=True)
+        return
     if service not in profile.services:
         if service == "router" and profile.zenoh.router:
             kind = "router"  # a router needs no options: its endpoint is zenoh.router
