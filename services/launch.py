@@ -481,32 +481,3 @@ def format_summary(report: dict[str, Any]) -> str:
 
         lines += format_applied([AppliedIntent(**r) for r in report["intents"]])
     return "\n".join(lines)
-
-
-def publish_intent(profile: Profile, scene: str, text: str, wait_s: float = 2.0, source: str = "cli") -> bool:
-    """Publish one Intent; waits up to ``wait_s`` for a subscriber (a forecast worker or the
-    router, which latches it for workers that start later). Returns whether a forecast worker
-    of the profile is up to use it now."""
-    from protocol import keys
-    from protocol.codec import encode
-    from protocol.messages import Intent
-    from services.runtime import open_session
-
-    session = open_session(profile.zenoh)
-    try:
-        pub = session.declare_publisher(keys.intent(profile.namespace, scene))
-        deadline = time.monotonic() + wait_s
-        while not pub.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not pub.matching_status.matching:
-            log.warning("nobody (no router, no forecast worker) subscribes to %s: the intent is lost",
-                        keys.intent(profile.namespace, scene))
-        pub.put(encode(Intent(scene=scene, text=text, issued_time_ns=time.time_ns(), source=source)))
-        workers = [n for n, c in profile.services.items() if c.kind == "forecast"]
-        up = any(r.ok is not None for n in workers
-                 for r in session.liveliness().get(keys.health(profile.namespace, n), timeout=0.5))
-        time.sleep(0.1)  # let the sample leave before the session closes
-        pub.undeclare()
-        return up
-    finally:
-        session.close()

@@ -594,11 +594,6 @@ def _quiet(fn: Callable[[], Any]) -> None:
         pass
 
 
-def now_ns() -> int:
-    """Host wall clock in ns: the clock all capture/latency stamps use (same-host compare)."""
-    return time.time_ns()
-
-
 def configure_logging(service: str, level: int = logging.INFO) -> None:
     """Log lines carry the service name, so the launcher's prefixed stream stays readable."""
     root = logging.getLogger()
