@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import cli_command, wait_until, write_profile
+from helpers import cli_command, free_port, wait_until, write_profile
 from protocol.codec import encode
 from services.recorder import OTHER_TOPICS, Recorder
 from tests.recording_util import pose, skeleton
@@ -257,7 +257,8 @@ def _kill_recorder_under_launch(tmp_path: Path, namespace: str, port: int, cache
 def test_sigkilled_recorder_recovers_its_gap_from_publisher_caches(tmp_path: Path, namespace: str,
                                                                    zenoh_port: int) -> None:
     missing_plain, total_plain = _kill_recorder_under_launch(tmp_path, namespace, zenoh_port, cache=0)
-    missing_cached, total_cached = _kill_recorder_under_launch(tmp_path, namespace, zenoh_port, cache=300)
+    # a fresh port: the first router's may still be held by its closing connections
+    missing_cached, total_cached = _kill_recorder_under_launch(tmp_path, namespace, free_port(), cache=300)
     print(f"SIGKILL of the recorder under launch: skeletons lost without publisher caches "
           f"{missing_plain}/{total_plain}, with caches (300 samples, history_s 10) {missing_cached}/{total_cached}")
     assert missing_plain > 0  # the restart gap is real: the cached run's 0 is not vacuous
