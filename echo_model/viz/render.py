@@ -36,8 +36,9 @@ log = logging.getLogger("echo_model.viz.render")
 
 FORECAST_SAMPLES = 3  # forecast poses drawn per person, evenly over the horizon (0.5, 1.0, 1.5 s)
 TRACK_JOINTS = (J["l_wrist"], J["r_wrist"], J["head"])  # joints whose forecast path is drawn
-FOLLOW_WINDOW_S = (-0.8, 0.6)  # the camera frames what is seen in this window around each frame
+FOLLOW_WINDOW_S = (-0.6, 0.5)  # the camera frames what is seen in this window around each frame
 FOLLOW_SAMPLES = 8
+TURN_WINDOW_S = 1.5  # the camera turns with the line between the people, averaged over +-this
 TRUTH_TOLERANCE_NS = 25_000_000  # a recorded skeleton this close to a forecast step is its truth
 
 
@@ -137,7 +138,7 @@ class Renderer:
         self.persons = sorted(set(self.scene.persons) | {p for f in self.scene.forecasts.items for p in f.persons})
         self.slot = {p: i for i, p in enumerate(self.persons)}
         self.style = draw.TextStyle.for_width(opts.width)
-        self.forward = view_direction(_across(self.scene, self.persons), opts.azimuth_deg, opts.elevation_deg)
+        self.across = _across(self.scene, self.persons)  # overall left → right; the camera keeps its sign
         self._robot_rest = None
         if self.robot_fig is not None:
             self._robot_rest = self.robot_fig.body_points(np.zeros((1, len(self.robot_fig.joint_names)),
@@ -149,6 +150,7 @@ class Renderer:
         self.forecasts_shown: set[int] = set()
         self.errors: dict[float, list[float]] = {}  # horizon s -> per-frame mean JPE (m), with truth
         self._last_shot: Shot | None = None
+        self._last_across: np.ndarray | None = None  # frames are drawn in order: the camera keeps turning one way
 
     # ------------------------------------------------------------------ what is where at t
     def frame_times(self, fps: float) -> np.ndarray:
@@ -182,8 +184,35 @@ class Renderer:
         pos, rot = self._robot_base(poses)
         return place(self.robot_fig.body_points(q)[0], pos, rot, self.robot_fig.floor_lift)
 
-    def shot_at(self, t: int) -> Shot:
+    def forward_at(self, t: int) -> np.ndarray:
+        """View direction at t: square-on (plus azimuth) to the line between the first and last person.
+
+        The line is averaged over a window as an axis (doubled angles weighted by distance), so
+        the camera turns smoothly as the people move round each other, and does not swing round
+        when they swap sides.
+        """
+        c = s = 0.0
+        if len(self.persons) >= 2:
+            for dt in np.linspace(-TURN_WINDOW_S, TURN_WINDOW_S, 25):
+                seen = self.observed_at(min(max(int(t + dt * 1e9), self.t0), self.t1))
+                if self.persons[0] in seen and self.persons[-1] in seen:
+                    d = seen[self.persons[-1]][0][J["pelvis"]] - seen[self.persons[0]][0][J["pelvis"]]
+                    # triangular weights: a jump (a looped source switching clips) fades in, not snaps
+                    w = float(np.hypot(d[0], d[2])) * (1.0 - abs(dt) / (TURN_WINDOW_S * 1.04))
+                    theta = float(np.arctan2(d[2], d[0]))
+                    c, s = c + w * np.cos(2 * theta), s + w * np.sin(2 * theta)
+        ref = self._last_across if self._last_across is not None else self.across
+        across = ref
+        if np.hypot(c, s) > 0.05:
+            theta = 0.5 * np.arctan2(s, c)
+            axis = np.array([np.cos(theta), 0.0, np.sin(theta)])
+            across = axis if axis @ ref >= 0 else -axis  # an axis has two signs: keep turning the same way
+        self._last_across = across
+        return view_direction(across, self.opts.azimuth_deg, self.opts.elevation_deg)
+
+    def shot_at(self, t: int, forward: np.ndarray | None = None) -> Shot:
         """The camera follows: one fit over what is seen in a window around t (target mean, widest zoom)."""
+        forward = self.forward_at(t) if forward is None else forward
         lo, hi = FOLLOW_WINDOW_S
         shots = []
         for dt in np.linspace(lo, hi, FOLLOW_SAMPLES):
@@ -197,7 +226,7 @@ class Renderer:
                 pts.append(place(self._robot_rest, pos, rot, self.robot_fig.floor_lift))
             if not pts:
                 continue
-            shot = fit_shot(np.concatenate(pts, axis=0), self.forward, self.opts.width, self.band)
+            shot = fit_shot(np.concatenate(pts, axis=0), forward, self.opts.width, self.band)
             if shot is not None:
                 shots.append(shot)
         if not shots:
@@ -205,13 +234,14 @@ class Renderer:
                 return self._last_shot
             fc = self.scene.forecasts.at(t) or (self.scene.forecasts.items and (0, self.scene.forecasts.items[0]))
             pts = fc[1].joints[:, 0].reshape(-1, 3) if fc else np.array([[0.0, 0.9, 0.0]])
-            shots = [fit_shot(pts, self.forward, self.opts.width, self.band)]
+            shots = [fit_shot(pts, forward, self.opts.width, self.band)]
         shot = Shot(np.mean([s.target for s in shots], axis=0), max(s.distance for s in shots))
         self._last_shot = shot
         return shot
 
     def camera_at(self, t: int) -> Camera:
-        return shot_camera(self.shot_at(t), self.forward, self.opts.width, self.opts.height, self.band)
+        forward = self.forward_at(t)
+        return shot_camera(self.shot_at(t, forward), forward, self.opts.width, self.opts.height, self.band)
 
     def truth(self, fc, pid: str, step: int, source: str | None) -> np.ndarray | None:
         """The recorded pose of `pid` at forecast step `step` (1-based), if the recording has it."""
