@@ -481,3 +481,59 @@ def test_safety_filter_overrides_a_faulty_planner(mode):
         assert c["ruckig_errors"] == 170
     # braking every cycle brings it to rest inside the limits
     assert np.abs(cmds[-1].velocities).max() < 1e-9
+
+
+# ----------------------------------------------------------------------------- feedback
+
+
+def test_reset_to_a_measured_pose_keeps_it_even_inside_the_margin():
+    lim = _toy_limits(2)
+    sm = JointSmoother(lim, 0.01, SmootherConfig(position_margin=0.1))
+    sm.reset([0.99, -0.5])  # inside the 10 % target margin, but where the robot is
+    np.testing.assert_array_equal(sm.state[0], [0.99, -0.5])  # no jump to the margin
+    sm.reset([1.5, -0.5])  # outside the hard limit: clipped there only
+    np.testing.assert_array_equal(sm.state[0], [1.0, -0.5])
+    sm.reset(None)
+    np.testing.assert_array_equal(sm.state[0], [0.0, 0.0])
+
+
+def test_tracking_error_watchdog_brakes_holds_reports_and_recovers():
+    lim = _toy_limits(2)
+    dt = 0.01
+    sm = JointSmoother(lim, dt, SmootherConfig(tracking_error_bound=0.1, tracking_error_after_s=0.05),
+                       tracking_bounds={"j1": 0.5})
+    goal = np.tile([0.8, 0.0], (60, 1))
+    t = 0
+    cmds = []
+    for k in range(40):  # track towards the goal with a robot that follows exactly
+        t += int(dt * 1e9)
+        c = sm.update(TargetTrajectory(goal, 30.0, t, t) if k % 3 == 0 else None, t)
+        sm.observe(c.positions, c.positions, t)
+        cmds.append(c)
+    assert c.mode == TRACKING and not c.fault
+    stuck = c.positions.copy()  # the robot stops moving (blocked): measured stays here
+    # j1's error would need 0.5 (its own bound); j0 drifts past 0.1 and stays there
+    for k in range(200):
+        t += int(dt * 1e9)
+        c = sm.update(TargetTrajectory(goal, 30.0, t, t) if k % 3 == 0 else None, t)
+        err = sm.observe(stuck, c.positions, t)
+        cmds.append(c)
+        if c.mode == HOLDING:
+            break
+    assert sm.counters["tracking_faults"] == 1 and set(sm.last_fault) == {"j0"}
+    assert c.fault and c.stopping and c.mode == HOLDING  # braked to a stop and holds, targets or not
+    assert err[0] > 0.1
+    check_commands(np.zeros(2), cmds, lim, dt)  # the brake stayed inside every limit
+    held = c.positions.copy()
+    for k in range(5):  # still blocked: still holding, still faulted
+        t += int(dt * 1e9)
+        c = sm.update(TargetTrajectory(goal, 30.0, t, t), t)
+        sm.observe(stuck, c.positions, t)
+    np.testing.assert_array_equal(c.positions, held)
+    assert c.fault
+    # the robot catches up with the held command: the fault clears, tracking resumes
+    t += int(dt * 1e9)
+    sm.observe(held, held, t)
+    assert not sm.fault and sm.counters["tracking_recoveries"] == 1
+    c = sm.update(TargetTrajectory(goal, 30.0, t, t), t)
+    assert c.mode == TRACKING and not c.fault
