@@ -180,3 +180,35 @@ def test_live_second_publisher_does_not_starve_the_forecaster(live_forecast) -> 
     print(f"forecast rate before {base:.1f} Hz, during a second publisher {during:.1f} Hz")
     assert base > 5 and during >= 0.9 * base, (base, during)
     assert all(np.abs(f.joints).max() < 20.0 for _, f, t in forecasts[-20:]), "the second source's poses reached a forecast"
+
+
+def test_live_retarget_drops_forecasts_of_future_or_stale_input(tmp_path, namespace, zenoh_port, zenoh_router, probe,
+                                                                tiny_checkpoints):
+    from protocol import keys
+    from protocol.messages import Forecast
+
+    _, rt = tiny_checkpoints
+    profile = write_profile(tmp_path, namespace, zenoh_port, {"retarget": {"checkpoint": str(rt)}})
+    targets = probe.collect(keys.robot_target(namespace, "tiago_dual"))
+    stats = probe.collect(keys.stats(namespace, "retarget"))
+    proc = spawn_service("retarget", profile, tmp_path)
+    try:
+        wait_until(lambda: keys.health(namespace, "retarget") in probe.alive_tokens(keys.all_health(namespace))
+                   or not proc.alive(), 60, what="retarget up")
+        assert proc.alive(), proc.log()
+        pub = probe.session.declare_publisher(keys.forecast(namespace, "s0"))
+        wait_until(lambda: pub.matching_status.matching, 10, what="route")
+        from protocol.codec import encode
+
+        from echo_model.data.synthetic import generate
+
+        joints = generate(1, seed=0, duration=2.0)[0].joints[:, :45]  # real poses (zeros have no body frame)
+        now = time.time_ns()
+        for seq, capture in enumerate((now + DAY_NS, now - 5 * 10**9, now)):  # future, stale, fine
+            pub.put(encode(Forecast("s0", ["p0", "p1"], 30.0, joints, "m", capture, seq)))
+        wait_until(lambda: targets, 20, what="the target of the good forecast")
+        wait_until(lambda: any(m.counters.get("dropped.future") == 1 and m.counters.get("dropped.stale") == 1
+                               for _, m, _ in stats), 10, what="future/stale forecasts counted")
+        assert len(targets) == 1 and targets[0][1].input_capture_time_ns == now
+    finally:
+        proc.stop()

@@ -37,17 +37,23 @@ def test_external_skeletons_are_normalised_and_republished(tmp_path, namespace, 
         valid = np.ones(15, bool)
         valid[SBU15_JOINTS.index("r_hand")] = False
         capture = time.time_ns() - 5_000_000
+        # time sanity first (issue 14): a frame a day ahead and one 5 s old are rejected, counted
+        pub.put(encode(SkeletonFrame("s0", "p1", "sbu15", joints, capture + 86_400 * 10**9, 40, source="kinect")))
+        pub.put(encode(SkeletonFrame("s0", "p1", "sbu15", joints, capture - 5 * 10**9, 39, source="kinect")))
         pub.put(encode(SkeletonFrame("s0", "p1", "sbu15", joints, capture, 41, valid=valid, source="kinect")))
         pub.put(b"not a frame")
         wait_until(lambda: len(out) == 1, 10, what="republished frame")
         _, frame, _ = out[0]
         assert frame.layout == "intergen22" and frame.joints.shape == (22, 3)
         assert frame.capture_time_ns == capture and frame.seq == 41 and frame.source == "kinect"
+        assert frame.source_id.startswith("ingest@") and frame.source_id.endswith("/kinect")  # one id per tracker
         ig = INTERGEN22_JOINTS.index
         np.testing.assert_allclose(frame.joints[ig("head")], joints[SBU15_JOINTS.index("head")])
         assert frame.valid[ig("head")] and not frame.valid[ig("r_wrist")] and not frame.valid[ig("pelvis")]
-        wait_until(lambda: any(m.counters.get("rejected.external", 0) >= 1 for _, m, _ in stats), 5,
-                   what="rejection counted in stats")
+        wait_until(lambda: any(m.counters.get("rejected.external", 0) >= 1 and m.counters.get(
+            "rejected.external_future", 0) == 1 and m.counters.get("rejected.external_stale", 0) == 1
+            for _, m, _ in stats), 5, what="rejections counted in stats")
+        assert len(out) == 1  # the future/stale frames were sent first and never republished
         assert ingest.alive()
     finally:
         probe.close()
