@@ -58,6 +58,9 @@ def endpoint_busy(endpoint: str) -> str | None:
     kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
     family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
     with socket.socket(family, kind) as s:
+        # As zenoh binds (SO_REUSEADDR): a port held only by closing connections (TIME_WAIT) is
+        # free for it; one with a listener on it is not.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host.strip("[]"), port_n))
         except OSError as exc:

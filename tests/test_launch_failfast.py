@@ -126,3 +126,20 @@ def test_profiles_are_found_by_name():
 
     p = load_profile("demo")
     assert p.path.resolve() == (DEPLOY_DIR / "demo.yaml").resolve() and p.namespace == "demo"
+
+
+def test_a_port_held_only_by_closing_connections_is_free():
+    """As zenoh binds (SO_REUSEADDR): a router just stopped leaves TIME_WAIT, not a busy port."""
+    from services.preflight import endpoint_busy
+
+    with socket.socket() as listener:
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        assert endpoint_busy(f"tcp/127.0.0.1:{port}") == "Address already in use"
+        client = socket.create_connection(("127.0.0.1", port))
+        accepted, _ = listener.accept()
+        accepted.close()  # the server side closes first: its end goes to TIME_WAIT
+        client.close()
+    assert endpoint_busy(f"tcp/127.0.0.1:{port}") is None
