@@ -6,9 +6,15 @@ same windows. Default horizons are 0.2/0.5/1.0/1.5 s, reduced to those that at l
 of the sequences can hold after the observation (SBU clips are mostly < 2 s, so SBU gets
 0.2/0.5/1.0): a horizon only a few long clips reach would be a statistic of those few.
 
-The JSON result is exactly ``{"fps", "observe_s", "horizons_s", "windows", "skipped",
-"methods": {name: {"JPE": [...], "AJPE": [...], "FDE": [...]}}}`` in millimetres. The MLP row
-appears only when its checkpoint exists; otherwise a warning says it was left out.
+The JSON result holds ``{"fps", "observe_s", "horizons_s", "windows", "skipped",
+"methods": {name: {"JPE": [...], "AJPE": [...], "FDE": [...]}}}`` in millimetres, and for an
+honest reading: ``intent`` (the text protocol: ``label`` = each clip's own text, ``none``, a
+fixed sentence, or ``heldout:K`` = the K-th held-out paraphrase of each clip's class),
+``clips`` (distinct clips the windows come from), ``ci95`` (per method and metric, one
+``[lo, hi]`` per horizon: a percentile bootstrap over clips, since windows of one clip are not
+independent), ``per_label`` (JPE per horizon per class label, per method) and
+``label_windows``. The ``mlp``/``simlpe`` rows appear only when their checkpoints exist;
+otherwise a warning says which was left out.
 """
 
 from __future__ import annotations
@@ -22,13 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from echo_model.baselines import constant_velocity, zero_velocity
-from echo_model.metrics import errors_mm, horizon_indices
+from echo_model.metrics import error_sums, horizon_indices
 
 log = logging.getLogger("echo_model.evaluate")
 
 DEFAULT_HORIZONS_S = (0.2, 0.5, 1.0, 1.5)
 FPS = 30.0
 METRICS = ("JPE", "AJPE", "FDE")
+INTENT_MODES = ("label", "none")
+BOOTSTRAP = 1000
 
 
 @dataclass
@@ -47,7 +55,7 @@ def default_horizons(durations_s: list[float], observe_s: float) -> list[float]:
     return keep or [DEFAULT_HORIZONS_S[0]]
 
 
-def _predict(model, obs: np.ndarray, texts: list[str], horizon: int, text_encoder, batch_size: int = 256) -> np.ndarray:
+def _predict(model, obs: np.ndarray, texts: list[str | None], horizon: int, text_encoder, batch_size: int = 256) -> np.ndarray:
     import torch
 
     from echo_model.model import EchoModel
@@ -62,9 +70,71 @@ def _predict(model, obs: np.ndarray, texts: list[str], horizon: int, text_encode
     return np.concatenate(out) if out else np.zeros((0, *obs.shape[1:2], horizon, 22, 3), np.float32)
 
 
-def _summarise(pred: np.ndarray, fut: np.ndarray, valid: np.ndarray, idx: list[int]) -> dict[str, list]:
-    errs = errors_mm(pred, fut, valid)
-    return {m: [None if not math.isfinite(v) else round(float(v), 2) for v in errs[m][idx]] for m in METRICS}
+def _mm(values) -> list:
+    return [None if not math.isfinite(v) else round(float(v), 2) for v in values]
+
+
+def _ratio(total: np.ndarray, count: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+@dataclass
+class Scores:
+    """One method's per-window error sums at the evaluated horizons: {metric: (sum (N,K), count (N,K))}."""
+
+    sums: dict[str, tuple[np.ndarray, np.ndarray]]
+
+    @classmethod
+    def of(cls, pred: np.ndarray, fut: np.ndarray, valid: np.ndarray, idx: list[int]) -> "Scores":
+        return cls({m: (t[:, idx], c[:, idx]) for m, (t, c) in error_sums(pred, fut, valid).items()})
+
+    def means(self) -> dict[str, list]:
+        return {m: _mm(_ratio(t.sum(0), c.sum(0))) for m, (t, c) in self.sums.items()}
+
+    def ci95(self, clip: np.ndarray, draws: np.ndarray) -> dict[str, list]:
+        """Percentile bootstrap over clips. ``clip`` (N,) clip index per window, ``draws`` (B, C) clip weights."""
+        out = {}
+        n_clips = draws.shape[1]
+        for m, (t, c) in self.sums.items():
+            per_t = np.zeros((n_clips, t.shape[1]))
+            per_c = np.zeros((n_clips, t.shape[1]))
+            np.add.at(per_t, clip, t)
+            np.add.at(per_c, clip, c)
+            boot = _ratio(draws @ per_t, draws @ per_c)  # (B, K)
+            lo, hi = np.nanpercentile(boot, 2.5, axis=0), np.nanpercentile(boot, 97.5, axis=0)
+            out[m] = [[a, b] for a, b in zip(_mm(lo), _mm(hi))]
+        return out
+
+    def per_label(self, labels: list[str]) -> dict[str, list]:
+        t, c = self.sums["JPE"]
+        lab = np.asarray([lbl or "(none)" for lbl in labels])
+        return {name: _mm(_ratio(t[lab == name].sum(0), c[lab == name].sum(0))) for name in sorted(set(lab))}
+
+
+def window_texts(w, intent: str) -> list[str | None]:
+    """The intent text each window is given under ``intent`` (see the module docstring)."""
+    from echo_model.text import HELDOUT_PARAPHRASES
+
+    if intent == "label":
+        return [t or None for t in w.texts]
+    if intent == "none":
+        return [None] * len(w)
+    if intent.startswith("heldout:"):
+        try:
+            k = int(intent.split(":", 1)[1])
+        except ValueError:
+            raise ValueError(f"--intent {intent!r}: expected heldout:N with N an integer") from None
+        out = []
+        for lbl in w.labels:
+            options = HELDOUT_PARAPHRASES.get(lbl)
+            if not options or not 0 <= k < len(options):
+                raise ValueError(f"--intent {intent!r}: no held-out paraphrase {k} for class label {lbl!r}")
+            out.append(options[k])
+        return out
+    if not intent.strip():
+        raise ValueError("--intent: empty text (use 'none' for no intent)")
+    return [intent] * len(w)
 
 
 def evaluate(
@@ -74,8 +144,17 @@ def evaluate(
     horizons_s: list[float] | None = None,
     mlp_checkpoint: str | Path | None = None,
     stride: int = 1,
+    intent: str = "label",
+    simlpe_checkpoint: str | Path | None = None,
+    bootstrap: int = BOOTSTRAP,
+    seed: int = 0,
+    text_encoder=None,
 ) -> EvalResult:
-    """Errors of ECHO, Zero-/Constant-Velocity and (if present) the MLP on ``spec``."""
+    """Errors of ECHO, Zero-/Constant-Velocity and (if present) siMLPe and the MLP on ``spec``.
+
+    ``intent`` only changes the text the text-conditioned model is given (see the module
+    docstring); every method sees the same windows.
+    """
     if observe_s <= 0:
         raise ValueError(f"--observe must be > 0 s, got {observe_s}")
     if horizons_s is not None:
@@ -107,53 +186,74 @@ def evaluate(
     if len(w) == 0:
         raise ValueError(f"data spec {spec!r}: no window holds {observe_s} s + {max(horizons_s)} s")
 
-    methods: dict[str, dict] = {}
-    encoder = TextEncoder()
+    texts = window_texts(w, intent)
+    scores: dict[str, Scores] = {}
+    encoder = text_encoder or TextEncoder()  # callers evaluating many times pass one (the model loads once)
     echo_path = Path(checkpoint) if checkpoint else ckpt_io.DEFAULT_ECHO
     echo = ckpt_io.load(echo_path)
-    echo_name = "echo" if echo.kind == "echo" else echo.kind  # an mlp checkpoint is reported as mlp
-    methods[echo_name] = _summarise(_model_pred(echo, w, observe, max_h, encoder, echo_path), w.fut, w.fut_valid, idx)
-    methods["zero_velocity"] = _summarise(zero_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
-    methods["constant_velocity"] = _summarise(constant_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
-    if "mlp" not in methods:
-        mlp_path = Path(mlp_checkpoint) if mlp_checkpoint else ckpt_io.DEFAULT_MLP
-        if mlp_path.is_file():
-            mlp = ckpt_io.load(mlp_path)
-            methods["mlp"] = _summarise(_model_pred(mlp, w, observe, max_h, encoder, mlp_path), w.fut, w.fut_valid, idx)
+    echo_name = "echo" if echo.kind == "echo" else echo.kind  # an mlp/simlpe checkpoint is reported as such
+    scores[echo_name] = Scores.of(_model_pred(echo, w, texts, observe, max_h, encoder, echo_path), w.fut, w.fut_valid, idx)
+    scores["zero_velocity"] = Scores.of(zero_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
+    scores["constant_velocity"] = Scores.of(constant_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
+    for name, given, default in (("simlpe", simlpe_checkpoint, ckpt_io.DEFAULT_SIMLPE), ("mlp", mlp_checkpoint, ckpt_io.DEFAULT_MLP)):
+        if name in scores:
+            continue
+        path = Path(given) if given else default
+        if path.is_file():
+            ck = ckpt_io.load(path)
+            scores[name] = Scores.of(_model_pred(ck, w, texts, observe, max_h, encoder, path), w.fut, w.fut_valid, idx)
         else:
-            msg = f"MLP baseline checkpoint {mlp_path} not found: the mlp row is omitted"
+            msg = f"{'MLP' if name == 'mlp' else 'siMLPe'} baseline checkpoint {path} not found: the {name} row is omitted"
             log.warning(msg)
             warnings.append(msg)
+    clip_ids, clip = np.unique(w.seq_index, return_inverse=True)
+    rng = np.random.default_rng(seed)
+    n_clips = len(clip_ids)
+    picks = rng.integers(0, n_clips, size=(bootstrap, n_clips))
+    draws = np.zeros((bootstrap, n_clips))
+    np.add.at(draws, (np.arange(bootstrap)[:, None], picks), 1.0)
+    labels = [lbl or "(none)" for lbl in w.labels]
     result = {
         "fps": int(FPS) if float(FPS).is_integer() else FPS,
         "observe_s": observe_s,
         "horizons_s": list(horizons_s),
         "windows": len(w),
         "skipped": int(w.skipped_windows),
-        "methods": methods,
+        "methods": {name: sc.means() for name, sc in scores.items()},
+        "intent": intent,
+        "clips": int(n_clips),
+        "ci95": {name: sc.ci95(clip, draws) for name, sc in scores.items()},
+        "per_label": {name: sc.per_label(w.labels) for name, sc in scores.items()},
+        "label_windows": {name: labels.count(name) for name in sorted(set(labels))},
     }
     return EvalResult(result, warnings)
 
 
-def _model_pred(ck, w, observe: int, max_h: int, encoder, path: Path) -> np.ndarray:
+def _model_pred(ck, w, texts: list[str | None], observe: int, max_h: int, encoder, path: Path) -> np.ndarray:
     cfg = ck.config
     if cfg.observe != observe:
         raise ValueError(f"checkpoint {path}: observes {cfg.observe} frames ({cfg.observe / FPS:g} s), "
                          f"--observe asks for {observe} frames")
     if cfg.horizon < max_h:
         raise ValueError(f"checkpoint {path}: forecasts {cfg.horizon / FPS:g} s, shorter than horizon {max_h / FPS:g} s")
-    return _predict(ck.build(), w.obs, w.texts, max_h, encoder)
+    return _predict(ck.build(), w.obs, texts, max_h, encoder)
 
 
 def format_table(result: dict) -> str:
     """Plain-text table: one row per method and metric, one column per horizon."""
     hs = result["horizons_s"]
     head = f"{'method':<18} {'metric':<5} " + " ".join(f"{f'{h:g}s':>8}" for h in hs)
-    lines = [f"windows: {result['windows']} (skipped {result.get('skipped', 0)}), observe {result['observe_s']} s, "
-             f"{result['fps']} fps, errors in mm", head, "-" * len(head)]
+    clips = f" from {result['clips']} clips" if "clips" in result else ""
+    intent = f", intent {result['intent']}" if "intent" in result else ""
+    lines = [f"windows: {result['windows']}{clips} (skipped {result.get('skipped', 0)}), observe {result['observe_s']} s, "
+             f"{result['fps']} fps{intent}, errors in mm" + (" [95 % CI over clips]" if "ci95" in result else ""),
+             head, "-" * len(head)]
     for name, row in result["methods"].items():
         for m in METRICS:
             vals = " ".join(f"{'n/a' if v is None else f'{v:.1f}':>8}" for v in row[m])
+            ci = result.get("ci95", {}).get(name, {}).get(m)
+            if ci:
+                vals += "   " + " ".join("[n/a]" if lo is None else f"[{lo:.0f},{hi:.0f}]" for lo, hi in ci)
             lines.append(f"{name:<18} {m:<5} {vals}")
     return "\n".join(lines)
 

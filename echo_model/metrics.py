@@ -33,13 +33,6 @@ def _as_array(name: str, x) -> np.ndarray:
     return np.asarray(x)
 
 
-def _mean_over(values: np.ndarray, mask: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
-    count = mask.sum(axis=axes)
-    total = np.where(mask, values, 0.0).sum(axis=axes)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
-
-
 def root_available(valid: np.ndarray) -> np.ndarray:
     """(..., 22) validity -> (...,) whether the pelvis is measured or derivable from both hips."""
     return valid[..., PELVIS] | (valid[..., L_HIP] & valid[..., R_HIP])
@@ -51,30 +44,49 @@ def root(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid[..., PELVIS, None], x[..., PELVIS, :], mid)
 
 
-def errors_mm(pred, true, valid) -> dict[str, np.ndarray]:
-    """pred/true (N, P, H, 22, 3) metres, valid (N, P, H, 22) -> {"JPE","AJPE","FDE"}: (H,) mm."""
+def _check(pred, true, valid, fn: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     pred = _as_array("pred", pred).astype(np.float64)
     true = _as_array("true", true).astype(np.float64)
     valid = _as_array("valid", valid).astype(bool)
     if pred.ndim != 5 or pred.shape[-2:] != (22, 3):
-        raise ValueError(f"errors_mm: pred must be (N, P, H, 22, 3), got {pred.shape}")
+        raise ValueError(f"{fn}: pred must be (N, P, H, 22, 3), got {pred.shape}")
     if true.shape != pred.shape:
-        raise ValueError(f"errors_mm: true {true.shape} does not match pred {pred.shape}")
+        raise ValueError(f"{fn}: true {true.shape} does not match pred {pred.shape}")
     if valid.shape != pred.shape[:-1]:
-        raise ValueError(f"errors_mm: valid must be {pred.shape[:-1]}, got {valid.shape}")
+        raise ValueError(f"{fn}: valid must be {pred.shape[:-1]}, got {valid.shape}")
+    return pred, true, valid
 
+
+def error_sums(pred, true, valid) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-window error sums and counts: {metric: (sum (N, H) mm, count (N, H))}.
+
+    ``errors_mm`` is ``sum.sum(0) / count.sum(0)``; keeping the per-window parts lets the
+    evaluator bootstrap over clips and split by class without re-deriving the metric.
+    """
+    pred, true, valid = _check(pred, true, valid, "error_sums")
     err = np.linalg.norm(pred - true, axis=-1) * 1000.0  # (N, P, H, 22)
-    jpe = _mean_over(err, valid, (0, 1, 3))
+    out = {"JPE": (np.where(valid, err, 0.0).sum(axis=(1, 3)), valid.sum(axis=(1, 3)))}
 
     root_ok = root_available(valid)  # (N, P, H)
     pred_root, true_root = root(pred, valid), root(true, valid)  # (N, P, H, 3)
     rel_err = np.linalg.norm((pred - pred_root[..., None, :]) - (true - true_root[..., None, :]), axis=-1) * 1000.0
     rel_mask = valid & root_ok[..., None]
     rel_mask[..., PELVIS] = False
-    ajpe = _mean_over(rel_err, rel_mask, (0, 1, 3))
+    out["AJPE"] = (np.where(rel_mask, rel_err, 0.0).sum(axis=(1, 3)), rel_mask.sum(axis=(1, 3)))
+    root_err = np.linalg.norm(pred_root - true_root, axis=-1) * 1000.0
+    out["FDE"] = (np.where(root_ok, root_err, 0.0).sum(axis=1), root_ok.sum(axis=1))
+    return out
 
-    fde = _mean_over(np.linalg.norm(pred_root - true_root, axis=-1) * 1000.0, root_ok, (0, 1))
-    return {"JPE": jpe, "AJPE": ajpe, "FDE": fde}
+
+def errors_mm(pred, true, valid) -> dict[str, np.ndarray]:
+    """pred/true (N, P, H, 22, 3) metres, valid (N, P, H, 22) -> {"JPE","AJPE","FDE"}: (H,) mm."""
+    pred, true, valid = _check(pred, true, valid, "errors_mm")
+    out = {}
+    for name, (total, count) in error_sums(pred, true, valid).items():
+        t, c = total.sum(axis=0), count.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[name] = np.where(c > 0, t / np.maximum(c, 1), np.nan)
+    return out
 
 
 def horizon_indices(horizons_s: list[float], fps: float) -> list[int]:

@@ -30,13 +30,15 @@ def _ckpt(tmp_path: Path, kind: str, overrides: dict) -> Path:
 
 def test_eval_json_format_on_tiny_synthetic(tmp_path):
     echo = _ckpt(tmp_path, "echo", TINY)
-    res = evaluate(SPEC, checkpoint=echo, horizons_s=[0.2, 0.5, 1.0, 1.5], mlp_checkpoint=tmp_path / "absent.pt")
+    res = evaluate(SPEC, checkpoint=echo, horizons_s=[0.2, 0.5, 1.0, 1.5], mlp_checkpoint=tmp_path / "absent.pt",
+                   simlpe_checkpoint=tmp_path / "absent_simlpe.pt")
     r = res.result
-    assert list(r) == ["fps", "observe_s", "horizons_s", "windows", "skipped", "methods"]
+    assert list(r)[:6] == ["fps", "observe_s", "horizons_s", "windows", "skipped", "methods"]
+    assert {"intent", "clips", "ci95", "per_label", "label_windows"} <= set(r)
     assert r["fps"] == 30 and r["observe_s"] == 0.5 and r["horizons_s"] == [0.2, 0.5, 1.0, 1.5]
     assert r["windows"] > 0 and r["skipped"] >= 0
     assert set(r["methods"]) == {"echo", "zero_velocity", "constant_velocity"}  # mlp omitted...
-    assert any("mlp" in w for w in res.warnings)  # ...and the warning says so
+    assert any("mlp" in w for w in res.warnings) and any("simlpe" in w for w in res.warnings)  # ...and warnings say so
     for row in r["methods"].values():
         assert set(row) == {"JPE", "AJPE", "FDE"}
         assert all(len(v) == 4 and all(math.isfinite(x) for x in v) for v in row.values())
@@ -62,11 +64,14 @@ def test_cli_eval_with_mlp_row_json_and_plot(tmp_path):
     echo = _ckpt(tmp_path, "echo", TINY)
     mlp = _ckpt(tmp_path, "mlp", {"d_model": 16, "n_blocks": 2})
     out, png = tmp_path / "r.json", tmp_path / "r.png"
+    simlpe = _ckpt(tmp_path, "simlpe", {"n_blocks": 2})
     result = CliRunner().invoke(app, ["eval", "--data", SPEC, "--checkpoint", str(echo), "--mlp", str(mlp),
-                                      "--horizons", "0.5,1.0", "--json", str(out), "--plot", str(png)])
+                                      "--simlpe", str(simlpe), "--horizons", "0.5,1.0", "--json", str(out),
+                                      "--plot", str(png), "--intent", "none"])
     assert result.exit_code == 0, result.output
     r = json.loads(out.read_text())
-    assert set(r["methods"]) == {"echo", "zero_velocity", "constant_velocity", "mlp"}
+    assert set(r["methods"]) == {"echo", "zero_velocity", "constant_velocity", "mlp", "simlpe"}
+    assert r["intent"] == "none"
     assert r["horizons_s"] == [0.5, 1.0]
     assert png.stat().st_size > 1000
     assert "zero_velocity" in result.output and "JPE" in result.output

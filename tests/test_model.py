@@ -218,3 +218,26 @@ def test_config_round_trip_and_unknown_key():
         EchoConfig.from_dict({"bogus": 1})
     with pytest.raises(ValueError, match="unknown ablation"):
         ablation("nope")
+
+
+def test_simlpe_and_echo_with_simlpe_path_start_as_zero_velocity_and_keep_invariance():
+    from echo_model.simlpe import SiMLPe, SiMLPeConfig
+
+    obs = _skeleton_batch(3)
+    last = obs[:, :, -1:].expand(-1, -1, 45, -1, -1)
+    sim = SiMLPe(SiMLPeConfig(n_blocks=3)).eval()
+    echo = EchoModel(replace(SMALL, use_dct=True, simlpe_path=True, simlpe_blocks=2)).eval()
+    with torch.no_grad():
+        assert torch.allclose(sim(obs)["pred"], last, atol=1e-5)
+        out = echo(obs)
+        assert torch.allclose(out["pred"], last, atol=1e-5) and out["base"].shape == last.shape
+        for m in (sim.core.fc_out, echo.simlpe.fc_out):
+            torch.nn.init.normal_(m.weight, std=0.05)
+        torch.nn.init.normal_(echo.decoder.net[-1].weight, std=0.05)
+        rot = _rot_y(0.7)
+        shift = torch.tensor([0.4, 0.0, -1.1])
+        moved = obs @ rot.T + shift
+        for model in (sim, echo):
+            a = model(obs)["pred"] @ rot.T + shift
+            b = model(moved)["pred"]
+            assert torch.allclose(a, b, atol=1e-4)

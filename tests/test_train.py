@@ -136,3 +136,50 @@ def test_cli_train_on_a_tiny_synthetic_spec(tmp_path):
     assert bad.exit_code != 0 and "nope" in bad.output
     bad = CliRunner().invoke(app, ["train", "--data", "nosuch:x", "--out", str(out)])
     assert bad.exit_code == 2 and "nosuch" in bad.output
+
+
+def test_speed_resample_plays_windows_faster_or_slower():
+    from echo_model.train import speed_resample
+
+    t = torch.arange(20, dtype=torch.float32)
+    seq = torch.zeros(2, 1, 20, 22, 3)
+    seq[..., 0] = t[None, None, :, None]  # x = frame index: a constant-speed walk
+    valid = torch.ones(2, 1, 20, 22, dtype=torch.bool)
+    obs, ov, fut, fv = speed_resample(seq[:, :, :5], valid[:, :, :5], seq[:, :, 5:], valid[:, :, 5:],
+                                      torch.tensor([1.0, 1.5]))
+    new = torch.cat([obs, fut], 2)[..., 0, 0]
+    assert torch.allclose(new[0, 0], t)  # factor 1: unchanged
+    nv = torch.cat([ov, fv], 2)[1, 0, :, 0]
+    assert torch.allclose(new[1, 0][nv], 1.5 * t[nv])  # 1.5x as fast
+    assert nv[:13].all() and not nv[13:].any()  # past the old window's end: not valid
+
+
+def test_simlpe_trains_with_its_own_loss_and_ema_resumes_exactly(tmp_path):
+    from echo_model.train import default_loss
+
+    assert default_loss("simlpe").vel == 1.0 and default_loss("simlpe").l2 and default_loss("echo").vel == 0.0
+    kw = dict(model="simlpe", model_config={"n_blocks": 2}, ema=0.9, augment=True, speed=0.2, root_shift=0.02, lr=3e-4)
+    full = train(_cfg(tmp_path / "f", epochs=3, **kw), windows=_windows(2))
+    train(_cfg(tmp_path / "p", epochs=2, keep_state=True, **kw), windows=_windows(2))
+    resumed = train(_cfg(tmp_path / "p", epochs=3, resume=True, **kw), windows=_windows(2))
+    assert resumed["history"][-1]["loss"] == pytest.approx(full["history"][-1]["loss"], rel=1e-4)
+    a, b = ckpt_io.load(tmp_path / "f" / "m.pt"), ckpt_io.load(tmp_path / "p" / "m.pt")
+    assert a.kind == "simlpe" and a.meta["train_config"]["loss"]["vel"] == 1.0
+    assert all(torch.allclose(a.state_dict[k], b.state_dict[k], atol=1e-5) for k in a.state_dict)
+
+
+def test_echo_with_simlpe_path_trains_and_paraphrases_are_used(tmp_path):
+    from echo_model.text import TextEncoder, TRAIN_PARAPHRASES
+    from echo_model.train import to_batches
+
+    w = _windows(2)
+    w[0].labels = ["hugging"] * len(w[0])
+    w[0].texts = ["two people hug"] * len(w[0])
+    data = to_batches(w, TextEncoder(), paraphrases=True)
+    assert data.text_alts.shape == (len(w[0]), 1 + len(TRAIN_PARAPHRASES["hugging"]))
+    assert data.text_table.shape[0] == 1 + len(TRAIN_PARAPHRASES["hugging"])
+    cfg = dict(TINY, use_dct=True, simlpe_path=True, simlpe_blocks=2)
+    s = train(_cfg(tmp_path, epochs=3, model_config=cfg, loss=None), windows=w)
+    assert s["history"][-1]["loss"] < s["history"][0]["loss"]
+    ck = ckpt_io.load(tmp_path / "m.pt")
+    assert any(k.startswith("simlpe.") for k in ck.state_dict)

@@ -28,6 +28,7 @@ SOURCES: dict[str, str] = {
     "intergen": "echo_model.data.intergen:from_spec",
     "bvh": "echo_model.data.bvh:from_spec",
     "synthetic": "echo_model.data.synthetic:from_spec",
+    "npz": "echo_model.data.npz:from_spec",
     "mcap": "echo_model.data.recording:load",
 }
 

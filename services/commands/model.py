@@ -111,13 +111,16 @@ def register(app: typer.Typer) -> None:
         data: str = typer.Option(..., "--data", help="Data spec, or mcap:FILE for a recording."),
         checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Default: shipped echo_default.pt."),
         mlp: Optional[str] = typer.Option(None, "--mlp", help="MLP baseline checkpoint (default: shipped mlp_default.pt)."),
+        simlpe: Optional[str] = typer.Option(None, "--simlpe", help="siMLPe baseline checkpoint (default: shipped simlpe_default.pt)."),
+        intent: str = typer.Option("label", "--intent", help="label (each clip's own text) | none | heldout:N "
+                                   "(N-th held-out paraphrase of the clip's class) | any sentence, used for every window."),
         observe: float = typer.Option(0.5, "--observe", help="Observed seconds."),
         horizons: Optional[str] = typer.Option(None, "--horizons", help="Comma-separated seconds (default 0.2,0.5,1.0,1.5 "
                                                "reduced to what the data holds)."),
         json_out: Optional[str] = typer.Option(None, "--json", help="Write the result JSON here."),
         plot_out: Optional[str] = typer.Option(None, "--plot", help="Write an error-vs-horizon PNG here."),
     ) -> None:
-        """Evaluate ECHO vs Zero-/Constant-Velocity and the MLP baseline (errors in mm)."""
+        """Evaluate ECHO vs Zero-/Constant-Velocity, siMLPe and the MLP baseline (errors in mm, 95 % CI over clips)."""
         from echo_model.evaluate import evaluate, format_table, plot, write_json
 
         hs = None
@@ -127,7 +130,8 @@ def register(app: typer.Typer) -> None:
             except ValueError:
                 raise typer.BadParameter(f"--horizons {horizons!r}: expected comma-separated seconds") from None
         try:
-            res = evaluate(data, checkpoint=checkpoint, observe_s=observe, horizons_s=hs, mlp_checkpoint=mlp)
+            res = evaluate(data, checkpoint=checkpoint, observe_s=observe, horizons_s=hs, mlp_checkpoint=mlp,
+                           intent=intent, simlpe_checkpoint=simlpe)
         except ValueError as exc:  # SpecError, CheckpointError, bad option: one clear line
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
