@@ -182,3 +182,33 @@ def test_tracking_report_pairs_each_state_with_its_command(tmp_path):
     assert arm["p50"] == pytest.approx(np.percentile(expected, 50), rel=1e-3)
     assert tr["groups"]["torso_controller"]["max"] == 0.0  # commanded 0, measured 0
     assert tr["capture_to_state_ms"]["p50"] == pytest.approx(21.0)  # state 1 ms after a command 20 ms after capture
+
+
+def test_smoother_without_state_starts_from_the_command_the_robot_holds(tmp_path, namespace, zenoh_port):
+    """No state stream: the smoother asks the command key; it starts at the held pose and
+    continues its sequence numbers, instead of jumping to the neutral pose."""
+    robot = _robot("tiago_dual")
+    names = list(robot.joint_names)
+    held = JointCommand("tiago_dual", names, np.clip(np.full(len(names), 0.4), robot.lower, robot.upper)
+                        .astype(np.float32), np.zeros(len(names), np.float32), np.zeros(len(names), np.float32),
+                        time.time_ns(), 0, 4242)
+    profile = write_profile(tmp_path, namespace, zenoh_port, {"router": {}, "smooth": {"rate_hz": 100,
+                                                                                        "state_wait_ms": 300}})
+    router = spawn_service("router", profile, tmp_path)
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    key = keys.robot_command(namespace, "tiago_dual")
+    queryable = probe.session.declare_queryable(key, lambda q: q.reply(key, encode(held)))
+    smooth = spawn_service("smooth", profile, tmp_path)
+    try:
+        commands = probe.collect(key)
+        wait_until(lambda: len(commands) > 3 or not smooth.alive(), 60, what="first commands")
+        first = commands[0][1]
+    finally:
+        queryable.undeclare()
+        probe.close()
+        smooth.stop()
+        router.stop()
+    log = smooth.log_path.read_text()
+    assert "starting from the last command the robot holds (seq 4242)" in log, log
+    assert first.seq == 4243
+    np.testing.assert_allclose(first.positions, held.positions, atol=1e-6)
