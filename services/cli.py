@@ -24,7 +24,7 @@ app = typer.Typer(
 # Areas, in the order their commands appear in --help.
 COMMAND_MODULES = (
     "services.commands.model",      # train, eval
-    "services.commands.retarget",   # retarget train|eval|demo
+    "services.commands.retarget",   # retarget train|eval|demo|add-robot, hri train|eval
     "services.commands.live",       # run, launch, demo, intent
     "services.commands.recording",  # replay, recover, monitor
     "services.commands.viz",        # render, export-foxglove

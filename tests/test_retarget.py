@@ -171,6 +171,24 @@ def test_segment_directions_whole_body():
     assert math.degrees(math.acos(float(lean[1]))) == pytest.approx(math.degrees(0.3), abs=0.5)
 
 
+@needs_jvrc
+def test_derived_joints_cannot_steer_the_retargeting():
+    """SBU has no pelvis/spine1/spine3/collars/toes: a forecaster is never scored on them, so
+    whatever it puts there must not change the robot pose (they are rebuilt from measured joints)."""
+    from echo_model.retarget.semantics import DERIVED_JOINTS, canonical_joints
+    from echo_model.robots import get_robot
+    from protocol.layouts import SBU15
+
+    sbu, _ = SBU15.convert(np.random.default_rng(0).normal(size=(4, 15, 3)))
+    np.testing.assert_allclose(canonical_joints(sbu), sbu, atol=1e-6)  # SBU poses are already canonical
+    robot = get_robot("jvrc1")
+    rt = Retargeter(_tiny_space(robot), robot)
+    world = _to_world(synthetic_humans(3), 0.3, [0, 1, 2])
+    garbage = world.copy()
+    garbage[:, list(DERIVED_JOINTS)] += np.random.default_rng(1).normal(scale=0.3, size=(3, len(DERIVED_JOINTS), 3))
+    np.testing.assert_allclose(rt.retarget(garbage).positions, rt.retarget(world).positions, atol=1e-5)
+
+
 # --------------------------------------------------------------------------- losses
 def test_reconstruction_cycle_direction_and_limit_losses():
     x = torch.randn(4, 5)

@@ -1,7 +1,8 @@
 """Human training/evaluation poses for the shared space, from any data spec.
 
 Every frame of every person becomes one pose; frames missing a joint the semantics need
-(hips, shoulders, elbows, wrists) are dropped, the rest are put in the body frame.
+(hips, shoulders, elbows, wrists) are dropped, the rest get their derived joints rebuilt
+(:func:`canonical_joints`) and are put in the body frame.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import logging
 
 import numpy as np
 
-from echo_model.retarget.semantics import REQUIRED_JOINTS, to_body_frame
+from echo_model.retarget.semantics import REQUIRED_JOINTS, canonical_joints, to_body_frame
 
 log = logging.getLogger("echo_model.retarget.data")
 
@@ -38,6 +39,6 @@ def human_poses(spec: str, max_poses: int | None = None, seed: int = 0) -> np.nd
     if max_poses is not None and len(world) > max_poses:
         idx = np.random.default_rng(seed).choice(len(world), max_poses, replace=False)
         world = world[np.sort(idx)]
-    local = to_body_frame(world)
+    local = to_body_frame(canonical_joints(world))
     log.info("%s: %d human poses", spec, len(local))
     return local

@@ -6,11 +6,13 @@
 * ``torso_lean_error_deg``: the robot torso axis vs the human's (pelvis → neck).
 * ``ik_reference``: the same fields for the per-pose IK optimiser (:mod:`echo_model.retarget.ik`)
   on the same poses: what the robot's kinematics and limits allow.
-* ``joint_mse_rad2``: robot → z → robot on the IK poses of the same humans (robot poses that
-  imitate people, not produced by the network), mean over joints and poses (TIAGo's prismatic
-  torso contributes m²). Through a latent smaller than the joint count this measures what the
-  latent keeps. ``joint_mse_uniform_rad2``: the same on joint vectors drawn uniformly inside
-  the limits (most of which no person would ask for).
+* ``joint_mse_rad2``: robot → z → robot on the robot poses retargeted from the held-out
+  humans (the poses the robot is commanded to and observed in during HRI, whose past enters
+  the shared forecast through the robot encoder), mean over joints and poses (TIAGo's
+  prismatic torso contributes m²). The latent is smaller than either robot's joint count, so
+  this is not an identity: ``joint_mse_uniform_rad2`` (joint vectors drawn uniformly inside the
+  limits) and ``joint_mse_ik_rad2`` (the IK poses below, whose joints that move no segment are
+  arbitrary) show what it does not keep.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def whole_body(angles: np.ndarray) -> dict:
 
 def evaluate(retargeter: Retargeter, data: str, robot_poses: int = 5000, seed: int = 12345,
              ik_poses: int | None = None, ik_iters: int = 100) -> dict:
-    """All metrics on ``data``; ``ik_poses`` None = IK on every pose (0 = skip IK and joint_mse_rad2)."""
+    """All metrics on ``data``; ``ik_poses`` None = IK on every pose (0 = skip the IK reference)."""
     robot = retargeter.robot
     rng = np.random.default_rng(seed)
     q_uni = robot.sample(robot_poses, rng)
@@ -69,6 +71,7 @@ def evaluate(retargeter: Retargeter, data: str, robot_poses: int = 5000, seed: i
     res = retargeter.retarget_local(local)
     seconds = time.perf_counter() - t0
     ang = segment_errors(robot, res.positions, local)
+    rt_err = (retargeter.autoencode_robot(res.positions) - res.positions) ** 2
     mid = np.broadcast_to((robot.lower + robot.upper) / 2, (len(local), robot.num_joints))
     out = {
         "robot": robot.name,
@@ -77,6 +80,8 @@ def evaluate(retargeter: Retargeter, data: str, robot_poses: int = 5000, seed: i
         "data": data,
         "latent_dim": int(retargeter.model.config.latent_dim),
         "human_input": retargeter.model.config.human_input,
+        "joint_mse_rad2": float(rt_err.mean()),
+        "joint_mse_per_joint": {j: float(v) for j, v in zip(robot.joint_names, rt_err.mean(0))},
         "joint_mse_uniform_rad2": mse_uniform,
         "robot_poses": int(robot_poses),
         "clamped_values": int(res.clamped),
@@ -94,9 +99,7 @@ def evaluate(retargeter: Retargeter, data: str, robot_poses: int = 5000, seed: i
                                "ms_per_pose_batched": 1000.0 * ik_s / max(n, 1)}
         if n < len(local):
             out["ik_reference"]["learned_on_same_poses"] = whole_body(ang[idx])
-        err = (retargeter.autoencode_robot(q_ik) - q_ik) ** 2
-        out["joint_mse_rad2"] = float(err.mean())
-        out["joint_mse_per_joint"] = {j: float(v) for j, v in zip(robot.joint_names, err.mean(0))}
+        out["joint_mse_ik_rad2"] = float(np.mean((retargeter.autoencode_robot(q_ik) - q_ik) ** 2))
         same = out["ik_reference"].get("learned_on_same_poses", out)
         out["arm_error_vs_ik"] = same["limb_direction_error_deg"]["mean"] / max(
             out["ik_reference"]["limb_direction_error_deg"]["mean"], 1e-9)

@@ -11,7 +11,7 @@ import torch
 
 from echo_model.retarget import checkpoint as ckpt
 from echo_model.retarget.model import SharedSpace
-from echo_model.retarget.semantics import to_body_frame
+from echo_model.retarget.semantics import canonical_joints, to_body_frame
 from echo_model.robots.registry import get_robot
 from echo_model.robots.urdf import RobotModel
 
@@ -83,10 +83,12 @@ class Retargeter:
             raise ValueError(f"poses must be (N, 22, 3); got {poses.shape} (add a batch axis for one pose)")
         if not np.isfinite(poses).all():
             raise ValueError("poses contain NaN/inf; fill or drop invalid joints before retargeting")
-        return self.retarget_local(to_body_frame(poses))
+        return self.retarget_local(to_body_frame(canonical_joints(poses)))
 
     def retarget_local(self, local: np.ndarray) -> RetargetResult:
-        """As :meth:`retarget` for poses already in the body frame."""
+        """As :meth:`retarget` for poses already in the body frame (derived joints are rebuilt
+        from the measured ones first, :func:`canonical_joints`)."""
+        local = canonical_joints(np.asarray(local, dtype=np.float32))
         with torch.inference_mode():
             z = self.model.encode_human(torch.as_tensor(local, dtype=torch.float32, device=self.device))
             q, n = self._clamp(self.model.decode_robot(self.robot.name, z))
@@ -98,6 +100,7 @@ class Retargeter:
         return out, int((out != q).sum())
 
     def encode_human(self, local: np.ndarray) -> torch.Tensor:
+        local = canonical_joints(np.asarray(local, dtype=np.float32))
         with torch.inference_mode():
             return self.model.encode_human(torch.as_tensor(local, dtype=torch.float32, device=self.device))
 

@@ -42,6 +42,32 @@ MIRROR_PERM: tuple[int, ...] = tuple(
 _EPS = 1e-8
 
 
+# Joints every skeleton source measures (hips, spine2 = Kinect torso, neck, head, limbs) and the
+# rest rebuilt from them by the SBU/Kinect rules (protocol.layouts.SBU15): target -> ((joint, weight), ...).
+DERIVED_JOINTS: dict[int, tuple[tuple[int, float], ...]] = {
+    J["pelvis"]: ((J["l_hip"], 0.5), (J["r_hip"], 0.5)),
+    J["spine1"]: ((J["l_hip"], 0.25), (J["r_hip"], 0.25), (J["spine2"], 0.5)),
+    J["spine3"]: ((J["spine2"], 0.5), (J["neck"], 0.5)),
+    J["l_collar"]: ((J["neck"], 0.5), (J["l_shoulder"], 0.5)),
+    J["r_collar"]: ((J["neck"], 0.5), (J["r_shoulder"], 0.5)),
+    J["l_foot"]: ((J["l_ankle"], 1.0),),
+    J["r_foot"]: ((J["r_ankle"], 1.0),),
+}
+
+
+def canonical_joints(poses):
+    """(..., 22, 3) → the same with :data:`DERIVED_JOINTS` rebuilt from the measured joints.
+
+    The shared space sees every pose this way, in training and at run time: SBU poses are
+    unchanged (their converter uses the same rules), and joints a forecaster was never scored
+    on (SBU has no pelvis, spine1/3, collars or toes) cannot steer the retargeting.
+    """
+    out = poses.clone() if isinstance(poses, torch.Tensor) else np.array(poses, copy=True)
+    for target, terms in DERIVED_JOINTS.items():
+        out[..., target, :] = sum(w * poses[..., j, :] for j, w in terms)
+    return out
+
+
 def human_body_frame(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World→body rotation (N, 3, 3) and pelvis origin (N, 3) for (N, 22, 3) world poses (Y up).
 

@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from echo_model.model import EchoConfig, EchoModel, from_frame, person_frame, to_frame
 from echo_model.retarget.model import SharedSpace
+from echo_model.retarget.semantics import canonical_joints
 from protocol.layouts import J
 
 ROOT_DIM = 5  # pelvis xyz + facing (forward x, forward z) in the scene frame
@@ -116,7 +117,8 @@ class SharedForecaster(nn.Module):
 
     # ------------------------------------------------------------------ tokens
     def human_tokens(self, poses: Tensor) -> Tensor:
-        """(B, T, 22, 3) scene-frame poses → (B, T, token_dim)."""
+        """(B, T, 22, 3) scene-frame poses → (B, T, token_dim) (derived joints rebuilt first)."""
+        poses = canonical_joints(poses)
         fwd, rot = facing(poses)
         pelvis = poses[..., _PELVIS, :]
         local = torch.einsum("btij,btkj->btki", rot, poses - pelvis[..., None, :])

@@ -50,9 +50,9 @@ def _echo_metrics(res: dict) -> None:
     if "ik_reference" in res:
         ik = res["ik_reference"]
         typer.echo(f"  IK reference  {line(ik)}  ({ik['poses']} poses, {ik['iters']} iters)")
-        typer.echo(f"  arm error / IK {res['arm_error_vs_ik']:.2f}   joint_mse_rad2 (IK poses) {res['joint_mse_rad2']:.5f}")
-    typer.echo(f"  joint_mse_uniform_rad2 {res['joint_mse_uniform_rad2']:.5f}   mid-range pose arms "
-               f"{res['reference']['mid_range_pose']['mean']:.1f}")
+        typer.echo(f"  arm error / IK {res['arm_error_vs_ik']:.2f}   joint_mse_ik_rad2 {res['joint_mse_ik_rad2']:.5f}")
+    typer.echo(f"  joint_mse_rad2 {res['joint_mse_rad2']:.5f}   joint_mse_uniform_rad2 {res['joint_mse_uniform_rad2']:.5f}"
+               f"   mid-range pose arms {res['reference']['mid_range_pose']['mean']:.1f}")
 
 
 def register(app: typer.Typer) -> None:
@@ -97,6 +97,18 @@ def register(app: typer.Typer) -> None:
         humans = human_poses(data)
         cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit, latent_dim=latent_dim,
                           human_input=human_input, weights=LossWeights(direction=direction_weight))
+        command = ["echo-hri", "retarget", "train", "--robots", robots, "--out", str(out), "--data", data,
+                   "--steps", str(steps), "--batch", str(batch), "--seed", str(seed), "--lr", str(lr),
+                   "--direction-weight", str(direction_weight), "--latent-dim", str(latent_dim),
+                   "--human-input", human_input, "--eval-data", eval_data, "--threads", str(threads)]
+        if resume:
+            command += ["--resume"]
+        if time_limit is not None:
+            command += ["--time-limit", str(time_limit)]
+        if robot_path:
+            command += ["--robot-path", robot_path]
+        for c in robot_config or []:
+            command += ["--robot-config", str(c)]
         partial = out.with_suffix(".partial.pt")
         state = None
         if resume:
@@ -107,22 +119,15 @@ def register(app: typer.Typer) -> None:
                 raise typer.BadParameter(f"{partial} was trained with {state.get('train_config')}; pass the same options",
                                          param_hint="--resume")
 
+        stages = list(state.get("stages", [])) if state else []
+
         def save_partial(st: dict) -> None:
             partial.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({**st, "train_config": cfg.to_dict()}, partial)
+            torch.save({**st, "train_config": cfg.to_dict(), "stages": [*stages, " ".join(shlex.quote(a) for a in command)]},
+                       partial)
 
         res = train(models, humans, cfg, resume=state, on_checkpoint=save_partial)
-        command = ["echo-hri", "retarget", "train", "--robots", robots, "--out", str(out), "--data", data,
-                   "--steps", str(steps), "--batch", str(batch), "--seed", str(seed), "--lr", str(lr),
-                   "--direction-weight", str(direction_weight), "--latent-dim", str(latent_dim),
-                   "--human-input", human_input, "--eval-data", eval_data, "--threads", str(threads)]
-        if time_limit is not None:
-            command += ["--time-limit", str(time_limit)]
-        if robot_path:
-            command += ["--robot-path", robot_path]
-        for c in robot_config or []:
-            command += ["--robot-config", str(c)]
-        meta = {"command": " ".join(shlex.quote(a) for a in command),
+        meta = {"command": " ".join(shlex.quote(a) for a in command), "stages": [*stages, " ".join(shlex.quote(a) for a in command)],
                 "data": data, "human_poses": int(len(humans)), "train_config": cfg.to_dict(),
                 "steps_done": res.steps_done, "train_seconds": round(res.seconds, 1), "stopped_early": res.stopped_early,
                 "torch_threads": threads, "final_losses": res.history[-1] if res.history else {}}
@@ -143,7 +148,7 @@ def register(app: typer.Typer) -> None:
         checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Default: the shipped checkpoint."),
         json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here."),
         robot_poses: int = typer.Option(5000, "--robot-poses", min=1, help="Held-out sampled robot poses for joint MSE."),
-        ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="Per-pose IK reference on this many poses (default all; 0 skips it and joint_mse_rad2)."),
+        ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="Per-pose IK reference on this many poses (default all; 0 skips it)."),
         ik_iters: int = typer.Option(100, "--ik-iters", min=1, help="Adam iterations of the IK reference."),
         seed: int = typer.Option(12345, "--seed"),
         robot_path: Optional[str] = typer.Option(None, "--robot-path"),
