@@ -77,6 +77,7 @@ class TrainConfig:
     model_config: dict = field(default_factory=dict)  # overrides of EchoConfig / MLPConfig
     val_data: list[str] = field(default_factory=list)
     init: str | None = None          # fine-tune from this checkpoint's weights
+    init_path: str | None = None     # ECHO's siMLPe path starts from this trained siMLPe checkpoint
     resume: bool = False
     half: bool = False               # store fp16 weights (shipped files)
     keep_state: bool = False
@@ -300,6 +301,8 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         if unexpected or missing:
             log.warning("--init %s: %d missing, %d unexpected keys", cfg.init, len(missing), len(unexpected))
         log.info("initialised from %s", cfg.init)
+    if cfg.init_path:
+        _init_simlpe_path(model, cfg.init_path)
     model.to(cfg.device).train()
 
     text_encoder = text_encoder or TextEncoder()
@@ -391,6 +394,29 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         state_path.unlink()
     return {"epochs": history[-1]["epoch"], "history": history, "train_time_s": elapsed, "windows": n,
             "completed": completed, "out": str(out)}
+
+
+def _init_simlpe_path(model, path: str) -> None:
+    """Load a trained siMLPe into ECHO's per-person path and zero the decoder's output layer.
+
+    ECHO then starts as exactly that siMLPe forecast, and training learns what the transformer,
+    the text and the other person add to it.
+    """
+    src = ckpt_io.load(path)
+    if src.kind != "simlpe":
+        raise ValueError(f"--init-path {path}: is a {src.kind!r} checkpoint, needs a 'simlpe' one")
+    if getattr(model, "simlpe", None) is None:
+        raise ValueError(f"--init-path {path}: the model has no siMLPe path (--set simlpe_path=true)")
+    core = {k[len("core."):]: v for k, v in src.state_dict.items() if k.startswith("core.")}
+    try:
+        model.simlpe.load_state_dict(core)
+    except RuntimeError as exc:
+        raise ValueError(f"--init-path {path}: does not fit the path (simlpe_blocks must equal its n_blocks): "
+                         f"{str(exc).splitlines()[0]}") from None
+    out = model.decoder.net[-1]
+    torch.nn.init.zeros_(out.weight)
+    torch.nn.init.zeros_(out.bias)
+    log.info("siMLPe path initialised from %s", path)
 
 
 def _param_groups(model, cfg: TrainConfig) -> list[dict]:

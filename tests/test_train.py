@@ -183,3 +183,22 @@ def test_echo_with_simlpe_path_trains_and_paraphrases_are_used(tmp_path):
     assert s["history"][-1]["loss"] < s["history"][0]["loss"]
     ck = ckpt_io.load(tmp_path / "m.pt")
     assert any(k.startswith("simlpe.") for k in ck.state_dict)
+
+
+def test_init_path_starts_echo_as_the_trained_simlpe(tmp_path):
+    from echo_model.simlpe import SiMLPe
+
+    train(_cfg(tmp_path, model="simlpe", model_config={"n_blocks": 2}, epochs=1, out=str(tmp_path / "s.pt"), lr=1e-2),
+          windows=_windows(1))
+    sim = ckpt_io.load(tmp_path / "s.pt").build()
+    cfg = dict(TINY, simlpe_path=True, simlpe_blocks=2)
+    train(_cfg(tmp_path, epochs=1, lr=0.0, warmup_epochs=0, model_config=cfg, init_path=str(tmp_path / "s.pt")),
+          windows=_windows(1))
+    echo = ckpt_io.load(tmp_path / "m.pt").build()
+    obs = torch.from_numpy(_windows(1)[0].obs[:3])
+    with torch.no_grad():
+        assert torch.allclose(echo(obs)["pred"], sim(obs)["pred"], atol=1e-5)
+    assert isinstance(sim, SiMLPe)
+    with pytest.raises(ValueError, match="simlpe_blocks"):
+        train(_cfg(tmp_path, epochs=1, model_config=dict(cfg, simlpe_blocks=3), init_path=str(tmp_path / "s.pt")),
+              windows=_windows(1))

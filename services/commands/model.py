@@ -55,6 +55,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
         resume: bool = typer.Option(False, "--resume", help="Continue the run that wrote --out."),
         init: Optional[str] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
+        init_path: Optional[str] = typer.Option(None, "--init-path", help="ECHO's siMLPe path starts from this siMLPe checkpoint."),
+        simlpe_lr_scale: float = typer.Option(0.3, "--simlpe-lr-scale", help="LR share of ECHO's siMLPe path."),
         batch_size: int = typer.Option(64, "--batch-size", min=1),
         lr: float = typer.Option(1e-3, "--lr"),
         decay: float = typer.Option(0.93, "--decay", help="Per-epoch LR decay after the 5 warm-up epochs."),
@@ -94,7 +96,8 @@ def register(app: typer.Typer) -> None:
             val_data=[s.strip() for s in val.split(";") if s.strip()] if val else [], init=init, resume=resume,
             half=half, keep_state=keep_state, threads=threads, max_minutes=max_minutes,
             text_dropout=text_dropout, speed=speed, root_shift=root_shift, ema=ema, weight_decay=weight_decay,
-            paraphrases=not no_paraphrases, command=_command_line(ctx, "train"),
+            paraphrases=not no_paraphrases, init_path=init_path, simlpe_lr_scale=simlpe_lr_scale,
+            command=_command_line(ctx, "train"),
         )
         try:
             summary = run_train(cfg)
