@@ -39,6 +39,8 @@ def test_demo_records_every_stream_and_summarises(tmp_path, tiny_checkpoints):
     with open(recordings[0], "rb") as f:  # the official reader
         topics = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
     kinds = {t.rsplit("/", 1)[-1] for t in topics}
-    assert {"skeleton", "forecast", "target", "command"} <= kinds
+    assert {"skeleton", "forecast", "target", "command", "state"} <= kinds  # the sim closes the loop
     stats = {t.rsplit("/", 1)[-1] for t in topics if t.rsplit("/", 2)[-2] == "stats"}
-    assert {"ingest", "forecast", "retarget", "smooth"} <= stats
+    assert {"ingest", "forecast", "retarget", "smooth", "sim"} <= stats
+    assert "robot tracking (" in res.stdout and "arm_right_controller" in res.stdout
+    assert "capture -> joint state ms" in res.stdout
