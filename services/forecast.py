@@ -210,10 +210,11 @@ class Scheduler:
             present = [p for p in st.scene.persons
                        if st.buffers[p].count and st.buffers[p].last_capture_ns >= newest - self.stale_ns]
             active = [p for p in present if st.buffers[p].full]
-            if not active:
-                continue
             fresh = [p for p in active if st.buffers[p].last_capture_ns > st.used_ns.get(p, 0)]
             if not fresh:
+                # Nothing to forecast yet (history still filling, or no new frame of a full
+                # person): the grace starts with the frame that makes the scene forecastable.
+                st.pending_since = None
                 continue
             # Wait a moment (from the first new frame, never restarted) for every present
             # person's next frame, so both persons' frames of one instant go in together.

@@ -91,14 +91,15 @@ def test_a_tracker_with_its_clock_ahead_is_forecast_every_tick() -> None:
     """p0's tracker clock runs 100 ms ahead of p1's: one forecast per tick, no grace waits."""
     s = _sched()
     t = 1000 * MS
-    jobs = 0
+    per_tick = []
     for k in range(30):
         now = k / 30
         _add(s, "p0", t + k * 33 * MS + 100 * MS, now, wall=t + k * 33 * MS, source="a")
-        jobs += len(s.due(now=now + 0.001))
+        jobs = len(s.due(now=now + 0.001))
         _add(s, "p1", t + k * 33 * MS, now + 0.002, source="b")
-        jobs += len(s.due(now=now + 0.003))
-    assert jobs >= 28  # every tick once both persons are full
+        per_tick.append(jobs + len(s.due(now=now + 0.003)))
+    first = per_tick.index(1)
+    assert first <= 3 and per_tick[first:] == [1] * (30 - first), per_tick  # one forecast every tick
 
 
 # ----------------------------------------------------------------------------- live

@@ -1,8 +1,10 @@
 """Integration: a recording replayed through a fresh forecaster reproduces the recorded forecasts.
 
-Same weights, same inputs (replay publishes the recorded payloads, capture times included), so
-every forecast of the replay that answers the same input frame must equal the recorded one within
-float tolerance. Real processes, real zenoh on loopback, own ports and namespaces.
+Same weights, same inputs (replay publishes the recorded payloads, restamped: every time field
+shifted by one offset, because a forecaster rejects capture times older than its stale window),
+so every forecast of the replay that answers the same input frame (input time minus the offset)
+must equal the recorded one within float tolerance. Real processes, real zenoh on loopback, own
+ports and namespaces.
 """
 
 from __future__ import annotations
@@ -34,8 +36,14 @@ def test_replayed_recording_through_the_forecaster_reproduces_recorded_forecasts
         "router": {}, "ingest": {"source": "synthetic?n=2&seed=3&duration=3"},
         "forecast": {"checkpoint": str(echo_ckpt)}, "recorder": {"out": str(recording), "chunk_ms": 100},
     }, name="live.yaml")
-    launcher = ServiceProcess(["launch", str(live), "--duration", "10"], tmp_path / "live.log")
-    assert launcher.proc.wait(90) == 0, launcher.log()
+    live_probe = Probe(f"tcp/127.0.0.1:{live_port}")
+    live_forecasts = live_probe.collect(keys.all_forecasts(live_ns))
+    launcher = ServiceProcess(["launch", str(live)], tmp_path / "live.log")
+    try:  # until enough forecasts were made (model load time varies), not for a fixed duration
+        wait_until(lambda: len(live_forecasts) >= 40 or not launcher.alive(), 120, what="40 live forecasts")
+    finally:
+        live_probe.close()
+        assert launcher.stop(30) == 0, launcher.log()
     recorded = read_recording(recording)
     assert len(recorded.forecasts) >= 30, f"only {len(recorded.forecasts)} forecasts recorded"
 
@@ -48,11 +56,12 @@ def test_replayed_recording_through_the_forecaster_reproduces_recorded_forecasts
     forecaster = spawn_service("forecast", replay_profile, tmp_path)
     try:
         replayed = probe.collect(keys.all_forecasts(replay_ns))
+        replayed_skeletons = probe.collect(keys.all_skeletons(replay_ns))
         wait_until(lambda: probe.alive_tokens(keys.health(replay_ns, "forecast")) or not forecaster.alive(), 60,
                    what="the replay forecaster to be healthy")
         assert forecaster.alive(), forecaster.log()
         done = subprocess.run(cli_command("replay", str(recording), "--profile", str(replay_profile),
-                                          "--topics", "skeleton", "--wait", "1"),
+                                          "--topics", "skeleton", "--wait", "1", "--restamp"),
                               capture_output=True, text=True, timeout=90)
         assert done.returncode == 0, done.stdout + done.stderr
         n_recorded = len(recorded.forecasts)
@@ -63,8 +72,16 @@ def test_replayed_recording_through_the_forecaster_reproduces_recorded_forecasts
         router.close()
 
     # 3. Every replayed forecast answering the same input frame equals the recorded one.
+    from echo_model.recording_io import scan
+    from protocol.codec import decode_key
+
+    _, first, _ = replayed_skeletons[0]
+    original = next(decode_key(m.topic, m.data) for m in scan(recording) if m.topic.endswith("/skeleton")
+                    and (lambda f: (f.scene, f.person, f.seq) == (first.scene, first.person, first.seq))(
+                        decode_key(m.topic, m.data)))
+    offset = first.capture_time_ns - original.capture_time_ns  # the replay's one restamp shift
     live_by_input = _forecasts_by_input(recorded.forecasts)
-    replay_by_input = _forecasts_by_input(m for _, m, _ in replayed)
+    replay_by_input = {(sc, t - offset, ps): j for (sc, t, ps), j in _forecasts_by_input(m for _, m, _ in replayed).items()}
     common = sorted(set(live_by_input) & set(replay_by_input))
     assert len(common) >= 0.8 * len(live_by_input), (len(common), len(live_by_input), len(replay_by_input))
     worst = max(float(np.abs(live_by_input[k] - replay_by_input[k]).max()) for k in common)
