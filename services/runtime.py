@@ -307,8 +307,15 @@ class Service:
         if self._token is None:
             self._token = self.session.liveliness().declare_token(keys.health(self.ns, self.health_name))
 
-    def alive(self, name: str, timeout_s: float = 1.0) -> bool:
-        """Whether some process holds the health token of service ``name`` now."""
+    def alive(self, name: str, timeout_s: float = 1.0, link_wait_s: float = 5.0) -> bool:
+        """Whether some process holds the health token of service ``name`` now.
+
+        A peer's session opens before its links do; asked before it has one, zenoh would answer
+        "nobody" for a token that exists, so this first waits (up to ``link_wait_s``) for a link."""
+        deadline = time.monotonic() + link_wait_s
+        info = self.session.info
+        while not (list(info.routers_zid()) or list(info.peers_zid())) and time.monotonic() < deadline:
+            time.sleep(0.02)
         replies = self.session.liveliness().get(keys.health(self.ns, name), timeout=timeout_s)
         return any(r.ok is not None for r in replies)
 
