@@ -72,7 +72,7 @@ class TrainConfig:
     speed: float = 0.0               # speed augmentation: resample windows by a factor in [1-speed, 1+speed] (half of them)
     root_shift: float = 0.0          # std (m) of a random floor-plane shift of each person (the dyad's spacing varies)
     ema: float = 0.0                 # exponential moving average of the weights (0 = off); val and checkpoint use it
-    simlpe_lr_scale: float = 0.3     # ECHO's siMLPe path learns at this share of lr (the 48/12-block stack diverges at 1e-3)
+    simlpe_lr_scale: float = 0.3     # ECHO's siMLPe path learns at this share of lr (it diverges at 1e-3); 0 = frozen
     loss: LossWeights | None = None  # None: default_loss(model)
     model_config: dict = field(default_factory=dict)  # overrides of EchoConfig / MLPConfig
     val_data: list[str] = field(default_factory=list)
@@ -420,11 +420,19 @@ def _init_simlpe_path(model, path: str) -> None:
 
 
 def _param_groups(model, cfg: TrainConfig) -> list[dict]:
-    """One group, or two for ECHO with a siMLPe path (that path at ``simlpe_lr_scale`` x lr)."""
+    """One group, or two for ECHO with a siMLPe path (that path at ``simlpe_lr_scale`` x lr).
+
+    ``simlpe_lr_scale=0`` freezes the path (no gradient at all: a 48-block path's backward
+    pass is most of a training step).
+    """
     path = [p for n, p in model.named_parameters() if n.startswith("simlpe.")]
     rest = [p for n, p in model.named_parameters() if not n.startswith("simlpe.")]
     if not path or cfg.simlpe_lr_scale == 1.0:
         return [{"params": list(model.parameters())}]
+    if cfg.simlpe_lr_scale == 0.0:
+        for p in path:
+            p.requires_grad_(False)
+        return [{"params": rest}]
     return [{"params": rest}, {"params": path, "lr": cfg.lr * cfg.simlpe_lr_scale}]
 
 

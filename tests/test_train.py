@@ -199,6 +199,12 @@ def test_init_path_starts_echo_as_the_trained_simlpe(tmp_path):
     with torch.no_grad():
         assert torch.allclose(echo(obs)["pred"], sim(obs)["pred"], atol=1e-5)
     assert isinstance(sim, SiMLPe)
+    frozen = train(_cfg(tmp_path, epochs=2, model_config=cfg, init_path=str(tmp_path / "s.pt"), simlpe_lr_scale=0.0,
+                        out=str(tmp_path / "fr.pt")), windows=_windows(1))
+    assert frozen["history"][-1]["loss"] < frozen["history"][0]["loss"]
+    fr = ckpt_io.load(tmp_path / "fr.pt").state_dict
+    src = ckpt_io.load(tmp_path / "s.pt").state_dict
+    assert all(torch.equal(fr["simlpe." + k[len("core."):]], v) for k, v in src.items() if k.startswith("core."))
     with pytest.raises(ValueError, match="simlpe_blocks"):
         train(_cfg(tmp_path, epochs=1, model_config=dict(cfg, simlpe_blocks=3), init_path=str(tmp_path / "s.pt")),
               windows=_windows(1))
