@@ -112,15 +112,21 @@ def _skeleton(person: str, capture_ns: int, seq: int, source_id: str):
                          capture_time_ns=capture_ns, seq=seq, source="attacker", source_id=source_id)
 
 
-@pytest.fixture
-def live_forecast(tmp_path, namespace, zenoh_port, zenoh_router, probe, tiny_checkpoints):
+@pytest.fixture(scope="module")
+def live_forecast(tmp_path_factory, tiny_checkpoints):
+    """ingest (synthetic, 30 Hz) + forecast processes behind an in-process router, shared by the
+    live attack tests (each measures its own before/during window)."""
+    from helpers import Probe, free_port, open_router, unique_namespace
+    from protocol import keys
+
     echo, _ = tiny_checkpoints
-    profile = write_profile(tmp_path, namespace, zenoh_port, {
+    tmp_path, namespace, port = tmp_path_factory.mktemp("live"), unique_namespace("ins"), free_port()
+    router = open_router(port)
+    probe = Probe(f"tcp/127.0.0.1:{port}")
+    profile = write_profile(tmp_path, namespace, port, {
         "ingest": {"source": "synthetic?seed=0&n=2", "rate_hz": 30},
         "forecast": {"checkpoint": str(echo)},
     })
-    from protocol import keys
-
     forecasts = probe.collect(keys.forecast(namespace, "s0"))
     procs = [spawn_service("forecast", profile, tmp_path), spawn_service("ingest", profile, tmp_path)]
     try:
@@ -129,6 +135,8 @@ def live_forecast(tmp_path, namespace, zenoh_port, zenoh_router, probe, tiny_che
     finally:
         for p in procs:
             p.stop()
+        probe.close()
+        router.close()
 
 
 def _rate(forecasts, t0: int, t1: int) -> float:
@@ -153,7 +161,6 @@ def test_live_future_stamped_frame_does_not_stall_the_scene(live_forecast) -> No
     from protocol import keys
 
     namespace, probe, forecasts, _ = live_forecast
-    key = keys.skeleton(namespace, "s0", "p0")
 
     def attack(k: int) -> None:  # finding 2, repeated: +1 day and +0.3 s frames for both persons
         for person in ("p0", "p1"):
@@ -161,7 +168,6 @@ def test_live_future_stamped_frame_does_not_stall_the_scene(live_forecast) -> No
                       _skeleton(person, time.time_ns() + (DAY_NS if k % 2 else 300 * MS), 10**6 + k, "attacker"))
 
     base, during = _attack(probe, namespace, forecasts, attack)
-    assert key  # the key the attack used is the real one
     print(f"forecast rate before {base:.1f} Hz, during future-stamped frames {during:.1f} Hz")
     assert base > 5 and during >= 0.9 * base, (base, during)
     assert all(np.abs(f.joints).max() < 20.0 for _, f, t in forecasts[-20:]), "the attacker's poses reached a forecast"
