@@ -24,18 +24,18 @@ class IntentConditioner:
         self.svc = svc
         self.forecaster = forecaster
         self.apply = apply
-        self.issued: dict[str, int] = {}  # scene -> issued_time_ns of the newest intent seen
+        self.newest: dict[str, int] = {}  # scene -> arrival number of its newest intent
+        self._arrivals = 0
         self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"{svc.name}-intent")
 
     def on_intent(self, intent: Any) -> None:
-        """Loop thread: remember it is the newest, encode it off the loop, apply when ready."""
-        if intent.issued_time_ns < self.issued.get(intent.scene, -1):
-            self.svc.stats.count("dropped.intent_older")
-            return
-        self.issued[intent.scene] = intent.issued_time_ns
-        self._pool.submit(self._encode, intent)
+        """Loop thread: it is the scene's newest (by arrival: a stamp from a skewed or hostile
+        clock cannot pin an old intent); encode it off the loop, apply when ready."""
+        self._arrivals += 1
+        self.newest[intent.scene] = self._arrivals
+        self._pool.submit(self._encode, intent, self._arrivals)
 
-    def _encode(self, intent: Any) -> None:
+    def _encode(self, intent: Any, arrival: int) -> None:
         t0 = time.perf_counter()
         try:
             self.forecaster.prepare_intent(intent.text)
@@ -44,10 +44,11 @@ class IntentConditioner:
             self.svc.log.exception("scene %s: intent %r could not be encoded", intent.scene, intent.text)
             return
         self.svc.stats.latency("intent_encode", (time.perf_counter() - t0) * 1e3)
-        self.svc.post(lambda: self._switch(intent))
+        self.svc.post(lambda: self._switch(intent, arrival))
 
-    def _switch(self, intent: Any) -> None:
-        if intent.issued_time_ns != self.issued.get(intent.scene):
+    def _switch(self, intent: Any, arrival: int) -> None:
+        if arrival != self.newest.get(intent.scene):
+            self.svc.stats.count("dropped.intent_superseded")
             return  # a newer one arrived while this one was encoded
         if self.apply(intent.scene, intent.text):
             self.svc.log.info("scene %s: intent %r (ready %.1f ms after it was issued)", intent.scene, intent.text,
@@ -61,7 +62,6 @@ class IntentConditioner:
             if msg.scene in wanted and msg.issued_time_ns > getattr(newest.get(msg.scene), "issued_time_ns", -1):
                 newest[msg.scene] = msg
         for intent in newest.values():
-            self.issued[intent.scene] = intent.issued_time_ns
             self.forecaster.prepare_intent(intent.text)
             self.apply(intent.scene, intent.text)
             self.svc.log.info("scene %s: latched intent %r", intent.scene, intent.text)

@@ -207,3 +207,41 @@ def test_playback_clip_tag_counts_every_switch():
         pb.step()
         tags.append(pb.clip_tag("s0"))
     assert tags == [0, 0, 1, 1, 2, 2]  # a, a, b, b, a again (a new play, a new tag)
+
+
+def test_intent_conditioner_applies_the_newest_arrival_off_the_loop():
+    import logging
+    import queue
+    import threading
+
+    from protocol.messages import Intent
+    from services.intents import IntentConditioner
+    from services.runtime import StatsCollector
+
+    loop: queue.SimpleQueue = queue.SimpleQueue()
+    release = threading.Event()
+
+    class Svc:
+        name, ns = "forecast", "t"
+        stats, log = StatsCollector("forecast"), logging.getLogger("test")
+
+        def post(self, fn):
+            loop.put(fn)
+
+    class SlowEncoder:
+        def prepare_intent(self, text):
+            if text == "slow":
+                release.wait(5)
+
+    applied: list[tuple[str, str]] = []
+    cond = IntentConditioner(Svc(), SlowEncoder(), lambda scene, text: applied.append((scene, text)) or True)
+    far_future = 4_000_000_000_000_000_000  # a hostile or skewed stamp must not pin this intent
+    cond.on_intent(Intent(scene="s0", text="slow", issued_time_ns=far_future))
+    cond.on_intent(Intent(scene="s0", text="wave", issued_time_ns=1))
+    assert applied == []  # on_intent never encodes on the calling (loop) thread
+    release.set()
+    for _ in range(2):
+        loop.get(timeout=5)()
+    assert applied == [("s0", "wave")]  # "slow" was superseded while it was encoded
+    assert cond.svc.stats.counters()["dropped.intent_superseded"] == 1
+    cond.close()
