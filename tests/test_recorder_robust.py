@@ -51,6 +51,22 @@ def test_chunks_never_span_more_than_half_chunk_ms_when_the_writer_is_behind(tmp
     assert len(spans) >= 20 and max(spans) <= 50.0, max(spans)
 
 
+def test_a_late_stamped_message_does_not_stretch_a_chunk(tmp_path: Path) -> None:
+    """Under load a zenoh callback thread can stamp a sample, lose the CPU, and enqueue it 120 ms
+    later, among samples stamped since: its chunk must still span <= chunk_ms / 2 of log time
+    (before: every such chunk spanned 120 ms, beyond the 100 ms loss budget)."""
+    rec = Recorder(tmp_path / "l.mcap", "l", chunk_ms=100)
+    rec.start()
+    for i in range(600):
+        now = time.time_ns()
+        late = i % 50 == 25
+        topic, msg, _ = skeleton("l", "s0", "p0", i, now, pose(0.0))
+        rec.offer(topic, encode(msg), now - 120_000_000 if late else now)
+    rec.close()
+    spans = _chunk_spans_ms(tmp_path / "l.mcap")
+    assert max(spans) <= 50.0, max(spans)
+
+
 def test_rotation_by_size_and_by_duration(tmp_path: Path) -> None:
     from echo_model.recording_io import read_all
 
