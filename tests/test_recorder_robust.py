@@ -194,8 +194,6 @@ def test_full_disk_recorder_exits_and_launcher_rolls_to_a_new_file(tmp_path: Pat
             big.seq, big.capture_time_ns = k, time.time_ns()
             probe.put(keys.skeleton(namespace, "s1", "p0"), big)
             k += 1
-            if k % 200 == 0:
-                wait_until(lambda: True, 1)
             assert k < 2_000_000, "the recorder never hit the full disk"
         assert rec.exits[0] != 0
         assert ("recorder", False) in health  # its health token went away
