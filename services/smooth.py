@@ -7,8 +7,8 @@ one-slot mailbox (only the newest target matters) that wakes the control loop, w
 ``time.perf_counter`` slots of one period each:
 
 * a cycle runs at its slot, or **as soon as a target arrives** (planned for the next slot and
-  published at once, stamped with that slot's time): the capture → command latency carries no
-  wait for the tick, and the smoother still advances exactly one ``dt`` per slot;
+  published at once, ``stamp_ns`` = when sent): the capture → command latency carries no wait for
+  the tick, and the smoother still advances exactly one ``dt`` per slot (one command per slot);
 * a cycle that starts more than one period after its slot is an overrun (counted); the
   schedule restarts from now instead of bursting to catch up.
 
@@ -296,7 +296,9 @@ def _control_loop(svc: Any, smoother: Any, targets: TargetMailbox, states: Targe
                             ", ".join(f"{k} {v:.3f}" for k, v in smoother.last_fault.items()))
         faulted = cmd.fault
         state.seq += 1
-        msg = to_command(cmd, robot, joint_names, state.seq, slot_ns, bounds32)
+        # Stamped when sent, not with its slot: the robot applies a command on arrival, so the send
+        # time is what capture -> command latency is about.
+        msg = to_command(cmd, robot, joint_names, state.seq, time.time_ns(), bounds32)
         publisher.put(encode(msg))
         ring.add(state.seq, msg.positions)
         sent_ns = time.time_ns()
