@@ -332,15 +332,10 @@ def watch_streams(session: Any, state: Any) -> list[Any]:
     """Feed a ``services.monitor.MonitorState`` from the streams of its namespace."""
     from protocol import keys
 
-    ns = state.namespace
-
     def on_sample(sample: Any) -> None:
         state.on_message(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
 
-    root = keys.namespace_root(ns)
-    return [session.declare_subscriber(k, on_sample) for k in
-            (keys.all_skeletons(ns), keys.all_forecasts(ns), f"{root}/robot/*/target", f"{root}/robot/*/command",
-             keys.all_stats(ns))]
+    return [session.declare_subscriber(keys.everything(state.namespace), on_sample)]
 
 
 def run_with_summary(profile_path: str | Path, overrides: list[str] | None, duration_s: float | None,

@@ -143,22 +143,21 @@ class MonitorState:
             del table[next(iter(table))]
 
     def on_message(self, key: str, payload: bytes, receive_ns: int | None = None) -> None:
-        from protocol.codec import MESSAGE_FOR_KIND, decode
+        from protocol.codec import decode_key
         from protocol.errors import ProtocolError
         from protocol.keys import parse
 
         receive_ns = time.time_ns() if receive_ns is None else receive_ns
         try:
-            parsed = parse(key)
-            msg = decode(MESSAGE_FOR_KIND[parsed.kind], payload)
-        except (ProtocolError, KeyError) as exc:
+            msg = decode_key(key, payload)
+        except ProtocolError as exc:
             with self._lock:
                 self.undecodable[key] = self.undecodable.get(key, 0) + 1
                 first = self.undecodable[key] == 1
             if first:
                 log.warning("undecodable message on %s: %s (further ones on this key counted)", key, exc)
             return
-        kind = parsed.kind
+        kind = parse(key).kind
         with self._lock:
             s = self.streams.get(key)
             if s is None:

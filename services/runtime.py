@@ -428,7 +428,7 @@ class Service:
     def fetch(self, key: str, timeout_s: float = 1.0) -> list[Any]:
         """Decoded replies of every latch (``latch``) holding samples under ``key``; bad ones
         are rejected and counted like bad samples."""
-        from protocol.codec import MESSAGE_FOR_KIND, decode
+        from protocol.codec import decode_key
 
         out = []
         replies = self.session.get(key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
@@ -438,11 +438,10 @@ class Service:
                 continue
             k = str(reply.ok.key_expr)
             try:
-                parsed = keys.parse(k)
-                msg = decode(MESSAGE_FOR_KIND[parsed.kind], reply.ok.payload.to_bytes())
-                check_key_matches(parsed, msg)
-            except (ProtocolError, KeyError) as exc:
-                self._reject(k, exc if isinstance(exc, ProtocolError) else ProtocolError("key", f"no message for {k!r}"))
+                msg = decode_key(k, reply.ok.payload.to_bytes())
+                check_key_matches(keys.parse(k), msg)
+            except ProtocolError as exc:
+                self._reject(k, exc)
                 continue
             out.append(msg)
         return out
