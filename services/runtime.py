@@ -372,27 +372,23 @@ class Service:
     def subscribe(self, key: str, handler: Callable[[Any], None], *, inline: bool = False, cls: type | None = None) -> None:
         """Decode every sample on ``key`` and hand the message to ``handler``.
 
-        The message class comes from the concrete key's kind (``protocol.codec.MESSAGE_FOR_KIND``)
+        The message class comes from the concrete key's kind (``protocol.codec.decode_key``)
         unless ``cls`` is given. Handlers run on the loop thread (``run``) unless ``inline``, in
         which case they run on zenoh's callback thread (for latency-critical, lock-aware code).
         """
-        from protocol.codec import MESSAGE_FOR_KIND, decode
+        from protocol.codec import decode, decode_key
 
         def on_sample(sample: Any) -> None:
             k = str(sample.key_expr)
             try:
                 parsed = keys.parse(k)
-                kind = parsed.kind
-                target = cls or MESSAGE_FOR_KIND[kind]
-                msg = decode(target, sample.payload.to_bytes())
+                payload = sample.payload.to_bytes()
+                msg = decode(cls, payload) if cls is not None else decode_key(k, payload)
                 check_key_matches(parsed, msg)
             except ProtocolError as exc:
                 self._reject(k, exc)
                 return
-            except KeyError:
-                self._reject(k, ProtocolError("key", f"no message class for kind of {k!r}"))
-                return
-            self.stats.count(f"received.{kind}")
+            self.stats.count(f"received.{parsed.kind}")
             if inline:
                 self._call(handler, msg)
             else:
