@@ -212,3 +212,59 @@ def test_smoother_without_state_starts_from_the_command_the_robot_holds(tmp_path
     assert "starting from the last command the robot holds (seq 4242)" in log, log
     assert first.seq == 4243
     np.testing.assert_allclose(first.positions, held.positions, atol=1e-6)
+
+
+def test_watchdog_brakes_and_reports_when_the_simulated_robot_cannot_follow(tmp_path, namespace, zenoh_port):
+    """A joint whose actuator is far too weak (kp 1e-3) lags its command: the smoother's
+    tracking-error watchdog brakes the robot to a stop and reports the joint."""
+    from echo_model.robots.smoothing import JointLimits
+    from services.launch import Launcher
+
+    robot = _robot("tiago_dual")
+    lim = JointLimits.from_robot(robot)
+    names = list(robot.joint_names)
+    weak = "arm_right_1_joint"
+    profile = write_profile(tmp_path, namespace, zenoh_port, {
+        "router": {}, "sim": {"rate_hz": 100, "gains": {weak: 0.001}},
+        "smooth": {"rate_hz": 100, "tracking_error_bound": 0.1, "tracking_error_ms": 200}}, name="p.yaml")
+    out = io.StringIO()
+    launcher = Launcher(profile, out=out)
+    runner = threading.Thread(target=launcher.run, daemon=True)
+    runner.start()
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    try:
+        commands = probe.collect(keys.robot_command(namespace, "tiago_dual"))
+        stats = probe.collect(keys.stats(namespace, "smooth"))
+        wait_until(lambda: launcher.health().get("smooth") and launcher.health().get("sim"), 90, what="services up")
+        pub = probe.session.declare_publisher(keys.robot_target(namespace, "tiago_dual"))
+        t0 = time.time_ns()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            now = time.time_ns()
+            pub.put(encode(JointTarget("tiago_dual", "s0", "p1", names, 30.0,
+                                       _trajectory(names, lim.lower, lim.upper, t0, now), now, now)))
+            if stats and stats[-1][1].counters.get("tracking_faults", 0) >= 1:
+                break
+            time.sleep(1 / 30)
+        assert stats and stats[-1][1].counters.get("tracking_faults", 0) >= 1, "watchdog never tripped"
+        n = len(commands)
+        keep = time.monotonic() + 1.0
+        while time.monotonic() < keep or len(commands) < n + 50:  # targets keep coming after the fault
+            now = time.time_ns()
+            pub.put(encode(JointTarget("tiago_dual", "s0", "p1", names, 30.0,
+                                       _trajectory(names, lim.lower, lim.upper, t0, now), now, now)))
+            time.sleep(1 / 30)
+        msgs = [m for _, m, _ in commands]
+        counters = stats[-1][1].counters
+    finally:
+        launcher.stop()
+        runner.join(30)
+        probe.close()
+    # Targets were fresh throughout, so every stop is the watchdog's: braked to rest and held (it then
+    # resumes once the robot has caught up, and trips again while the joint keeps lagging).
+    tracking_from = next(i for i, m in enumerate(msgs) if not m.stopping)
+    held = [m for m in msgs[tracking_from:] if m.stopping and not m.velocities.any()]
+    assert held, "never braked to a stop"
+    assert counters.get("stale_stops", 0) == 0 and counters["tracking_faults"] >= 1
+    log = out.getvalue()
+    assert "tracking-error watchdog: braking to a stop; joints over the bound:" in log and weak in log
