@@ -161,6 +161,7 @@ class Scheduler:
                             buf.owner, now - buf.owner_seen, source_id)
                 self.failovers += 1
                 buf.reset()
+                st.used_ns.pop(person, None)  # the new source's clock: its frames are new, whatever their stamps
             buf.owner = source_id
         buf.owner_seen = now
         if capture_ns <= buf.last_capture_ns:

@@ -64,10 +64,12 @@ def test_second_source_is_dropped_until_the_first_goes_silent() -> None:
     assert _add(s, "p0", t + 300 * MS, 0.01, wall=t + 100 * MS, source="intruder", value=9.0) == "other_source"
     assert _add(s, "p0", t + 33 * MS, 0.033, source="tracker-a") is None
     assert s.owner("s0", "p0") == "tracker-a"
+    assert len(s.due(now=0.05)) == 1 and "p0" in s.scenes["s0"].used_ns  # p0 alone, forecast once
     # tracker-a silent for longer than failover_ms: the next source takes over (its own clock)
     assert _add(s, "p0", t + 10 * MS, 0.4, wall=t + 400 * MS, source="tracker-b", value=2.0) is None
     assert s.owner("s0", "p0") == "tracker-b" and s.failovers == 1
     assert s.scenes["s0"].buffers["p0"].count == 1  # the old source's poses are not mixed in
+    assert "p0" not in s.scenes["s0"].used_ns  # its stamps (an older clock) still count as new frames
 
 
 def test_grace_wait_is_not_restarted_by_newer_frames() -> None:
