@@ -437,11 +437,7 @@ def format_tracking(tr: dict[str, Any]) -> list[str]:
              "max over each group's joints, mrad (mm for prismatic):"]
     for group, s in tr["groups"].items():
         lines.append(f"  {group:<22} p50 {s['p50'] * 1e3:7.2f}  p99 {s['p99'] * 1e3:7.2f}  max {s['max'] * 1e3:7.2f}")
-    lat = tr.get("capture_to_state_ms")
-    if lat:
-        lines.append(f"capture -> joint state ms: p50 {lat['p50']:.2f}  p99 {lat['p99']:.2f}  max {lat['max']:.2f}"
-                     f"  ({lat['count']} captures)")
-    return lines
+    return lines  # capture -> joint state is the monitor's capture_to_state row
 
 
 def format_summary(report: dict[str, Any]) -> str:

@@ -14,7 +14,9 @@ pipeline order (``STAGES``):
 * forecast→target: receive of the target − publish of the forecast of the same input (retarget
   queueing, retargeting and one hop); retarget: the retargeter's own ``timings_ms``;
 * target→command: JointCommand.stamp_ns − receive of the target of the same input (smoothing);
-* capture→forecast / capture→target / capture→command: end to end.
+* capture→forecast / capture→target / capture→command: end to end;
+* capture→state: JointState.stamp_ns − the capture time of the command it was measured under
+  (the robot, simulated or real, has moved on that input).
 
 Figures cover a rolling ``window_s`` (10 s; the demo summary uses the whole run). A stream heard
 in the window but silent for more than ``STALL_S`` is shown STALLED. Health comes from the
@@ -37,9 +39,9 @@ import numpy as np
 
 log = logging.getLogger("echo.monitor")
 
-E2E = ("capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command")
+E2E = ("capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command", "capture_to_state")
 STAGES = ("capture_to_skeleton", "forecast_wait", "inference", "forecast_hop", "forecast_to_target", "retarget",
-          "target_to_command", "capture_to_forecast", "capture_to_target", "capture_to_command")
+          "target_to_command", "capture_to_forecast", "capture_to_target", "capture_to_command", "capture_to_state")
 HISTORY = 60_000  # latency samples kept per stage (for the window and --plot): ~30 min at 30 Hz
 WINDOW_S = 10.0
 STALL_S = 0.5  # silent this long while heard in the window: STALLED
@@ -208,6 +210,10 @@ class MonitorState:
         target_rx = self._target_rx.get((msg.robot, msg.input_capture_time_ns))
         if target_rx is not None:
             self._add("target_to_command", rx, (stamp - target_rx) / 1e6)
+
+    def _on_state(self, key: str, msg: Any, rx: int) -> None:
+        if self._first(("state", key), msg.input_capture_time_ns):
+            self._add("capture_to_state", rx, ((msg.stamp_ns or rx) - msg.input_capture_time_ns) / 1e6)
 
     def _on_intent(self, key: str, msg: Any, rx: int) -> None:
         intent = self.intents.setdefault(msg.scene, _Intent())

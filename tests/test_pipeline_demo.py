@@ -43,4 +43,5 @@ def test_demo_records_every_stream_and_summarises(tmp_path, tiny_checkpoints):
     stats = {t.rsplit("/", 1)[-1] for t in topics if t.rsplit("/", 2)[-2] == "stats"}
     assert {"ingest", "forecast", "retarget", "smooth", "sim"} <= stats
     assert "robot tracking (" in res.stdout and "arm_right_controller" in res.stdout
-    assert "capture -> joint state ms" in res.stdout
+    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("capture_to_state"))
+    assert line.split()[1] != "-", line  # capture -> joint state measured

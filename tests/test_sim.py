@@ -268,3 +268,23 @@ def test_watchdog_brakes_and_reports_when_the_simulated_robot_cannot_follow(tmp_
     assert counters.get("stale_stops", 0) == 0 and counters["tracking_faults"] >= 1
     log = out.getvalue()
     assert "tracking-error watchdog: braking to a stop; joints over the bound:" in log and weak in log
+
+
+def test_monitor_measures_capture_to_state_at_the_first_state_of_each_input():
+    from protocol.messages import JointState
+    from services.monitor import MonitorState
+
+    ns, t0, ms = "m", 1_900_000_000_000_000_000, 1_000_000
+    st = MonitorState(ns)
+    key = keys.robot_state(ns, "tiago_dual")
+    seq = 0
+    for i in range(20):
+        cap = t0 + i * 33 * ms
+        for k in range(7):  # a 200 Hz sim reports the same command input several times: the first counts
+            seq += 1
+            stamp = cap + (25 + 5 * k) * ms
+            msg = JointState("tiago_dual", ["a"], [0.0], stamp, seq, command_seq=seq, input_capture_time_ns=cap)
+            st.on_message(key, encode(msg), stamp + ms)
+    st.on_message(key, encode(JointState("tiago_dual", ["a"], [0.0], t0, 999)))  # no command yet: no latency
+    lat = st.snapshot(now_ns=t0 + 20 * 33 * ms)["latency_ms"]["capture_to_state"]
+    assert (lat["p50"], lat["max"], lat["count"]) == (25.0, 25.0, 20)
