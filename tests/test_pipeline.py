@@ -112,10 +112,15 @@ def test_intent_changes_the_forecast(tmp_path, namespace, zenoh_port, tiny_check
         b = forecast_for(send_pass())
         assert a.intent == b.intent == ""
         np.testing.assert_allclose(a.joints, b.joints, atol=1e-5)  # same input, same forecast
-        out = subprocess.run(cli_command("intent", "two people hug", "--scene", "s0", "--profile", str(profile)),
-                             capture_output=True, text=True, timeout=60)
-        assert out.returncode == 0, out.stderr
-        assert "scene s0" in out.stdout and "no forecast worker" not in out.stdout
+        # The command waits until a forecast carries the intent: keep the scene moving meanwhile.
+        cmd = subprocess.Popen(cli_command("intent", "two people hug", "--scene", "s0", "--profile", str(profile),
+                                           "--timeout", "30"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while cmd.poll() is None and time.monotonic() < deadline:
+            send_pass()
+        stdout, stderr = cmd.communicate(timeout=10)
+        assert cmd.returncode == 0, stderr
+        assert "scene s0" in stdout and "applied after" in stdout, stdout
         c = forecast_for(send_pass())
         assert c.intent == "two people hug"
         assert np.abs(c.joints - a.joints).max() > 1e-3  # the intent conditions the forecast
