@@ -2,7 +2,8 @@
 # through the live forecaster and retargeter. By default the latest demo run (`echo-hri demo`
 # links recordings/demo-latest.mcap to its recording); pick another file with
 #   echo-hri launch deploy/replay.yaml --set services.ingest.source=mcap:recordings/demo-....mcap
-# (or publish a recording verbatim with `echo-hri replay FILE --profile deploy/replay.yaml`).
+# (or publish a recording's messages with `echo-hri replay FILE --profile deploy/replay.yaml --restamp`:
+# live stages reject the original capture times as stale, so a replay into them must restamp).
 namespace: replay
 zenoh: {mode: peer, router: "tcp/127.0.0.1:7449", listen: [tcp/127.0.0.1:0], multicast: false}
 scenes:
