@@ -86,11 +86,15 @@ def build_smoother(profile: Profile, name: str = "smooth") -> Any:
     options = dict(cfg.limits)
     margin = options.pop("position_margin", None)
     key = f"services.{name}"
-    bounds = cfg.tracking_error_bound
-    per_joint = dict(bounds) if isinstance(bounds, dict) else {}
-    default_bound = per_joint.pop("default", 0.3 if per_joint or isinstance(bounds, dict) else bounds)
+    if isinstance(cfg.tracking_error_bound, dict):  # {joint: bound, default: bound}
+        per_joint = dict(cfg.tracking_error_bound)
+        default_bound = per_joint.pop("default", SmootherConfig.tracking_error_bound)
+    else:
+        per_joint, default_bound = {}, cfg.tracking_error_bound
     try:
         limits = JointLimits.from_robot(robot, options)
+        if isinstance(default_bound, bool) or not isinstance(default_bound, (int, float)):
+            raise LimitsError("tracking_error_bound.default", f"expected a number > 0, got {default_bound!r}")
         sm_cfg = SmootherConfig(latency_s=cfg.latency_ms / 1e3, stale_after_s=cfg.stale_after_ms / 1e3,
                                 tracking_error_bound=float(default_bound),
                                 tracking_error_after_s=cfg.tracking_error_ms / 1e3,

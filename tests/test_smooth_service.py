@@ -51,6 +51,14 @@ def test_profile_errors_name_the_key(tmp_path, namespace, zenoh_port, tiago_limi
         build_smoother(profile({"rate_hz": 100000}))
     with pytest.raises(ProfileError, match=r"services\.smooth\.limits\.typo"):
         build_smoother(profile({"limits": {"typo": 1}}))
+    sm = build_smoother(profile({"tracking_error_bound": {"default": 0.1, "arm_right_1_joint": 0.5},
+                                 "tracking_error_ms": 150}))
+    assert sm.tracking_bound.min() == 0.1 and sm.tracking_bound[sm.limits.joint_names.index("arm_right_1_joint")] == 0.5
+    assert sm.config.tracking_error_after_s == pytest.approx(0.15)
+    with pytest.raises(ProfileError, match=r"services\.smooth\.tracking_error_bound\.nope: not a joint"):
+        build_smoother(profile({"tracking_error_bound": {"nope": 1}}))
+    with pytest.raises(ProfileError, match=r"services\.smooth\.tracking_error_bound\.default"):
+        build_smoother(profile({"tracking_error_bound": {"default": "x"}}))
 
 
 def test_float32_wire_positions_stay_inside_the_limits():
