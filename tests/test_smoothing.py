@@ -350,6 +350,18 @@ def test_out_of_order_target_rejected():
     assert sm.counters["rejected.out_of_order"] == 1
 
 
+def test_future_start_time_rejected_and_cannot_poison_order():
+    """A target starting a day ahead (bad clock, attacker) is refused; honest targets keep flowing."""
+    lim = _toy_limits()
+    sm = JointSmoother(lim, 0.01)
+    now = 10 * 86_400 * 10**9
+    assert not sm.offer(_traj(np.ones((5, 3)), 30.0, now + 86_400 * 10**9), now)
+    assert sm.counters["rejected.future"] == 1
+    assert "ms from now" in str(sm.last_rejection)
+    assert sm.offer(_traj(np.zeros((5, 3)), 30.0, now + 33_000_000), now)  # one frame ahead: fine
+    assert sm.offer(_traj(np.zeros((5, 3)), 30.0, now + 66_000_000), now + 33_000_000)
+
+
 def test_joint_names_in_another_order_are_remapped():
     lim = _toy_limits()
     pos = np.linspace([0.0, 0.0, 0.0], [0.5, -0.4, 0.2], 20)

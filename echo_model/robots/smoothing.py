@@ -210,6 +210,11 @@ class SmootherConfig:
     feedforward_horizon_s: float = 0.3
     tracking_error_bound: float = 0.3  # rad or m, every joint (per-joint: JointSmoother(tracking_bounds=))
     tracking_error_after_s: float = 0.3
+    # A target may start at most this far after now: the sender's clock skew (200 ms, as at every
+    # input, docs/reliability.md) plus one forecast frame. A start further ahead is a bad clock or
+    # an attack: adopting it would pin the robot to the target's first pose and make every honest
+    # target after it look out of order.
+    max_future_start_s: float = 0.25
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
@@ -561,6 +566,9 @@ class JointSmoother:
             capture = int(capture)
         except (TypeError, ValueError):
             capture = 0
+        if start > now_ns + int(self.config.max_future_start_s * 1e9):
+            raise TargetRejected("future", f"start_time_ns is {(start - now_ns) / 1e6:+.0f} ms from now "
+                                 f"(more than {self.config.max_future_start_s * 1e3:.0f} ms ahead)")
         cur = self._target
         if cur is not None and int(start) < cur.start_time_ns and self._is_fresh(cur, now_ns):
             raise TargetRejected("out_of_order", f"start_time_ns {start} older than the trajectory in use ({cur.start_time_ns})")
