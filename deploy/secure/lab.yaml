@@ -65,6 +65,11 @@ zenoh:
            key_exprs: ["echo/*/robot/*/command", "echo/*/robot/*/command/@adv/**"]}
         - {id: put_state, permission: allow, flows: [ingress], messages: *pub,
            key_exprs: ["echo/*/robot/*/state", "echo/*/robot/*/state/@adv/**"]}
+        - id: answer_command        # the robot answers a restarted smoother: "which command do you hold?"
+          permission: allow
+          flows: [ingress]
+          messages: [declare_queryable, reply]
+          key_exprs: ["echo/*/robot/*/command"]
         # Every service: its own stats and its own health token, nobody else's.
         - {id: own_router, permission: allow, flows: [ingress], messages: *pub,
            key_exprs: ["echo/*/stats/router", "echo/*/stats/router/@adv/**", "echo/*/health/router"]}
@@ -105,7 +110,7 @@ zenoh:
         - {rules: [put_target, own_retarget], subjects: [retarget]}
         - {rules: [put_command, own_smooth], subjects: [smooth]}
         - {rules: [own_recorder], subjects: [recorder]}
-        - {rules: [put_state], subjects: [robots]}
+        - {rules: [put_state, answer_command], subjects: [robots]}
         - {rules: [own_sim], subjects: [sim]}
         - {rules: [own_ros2], subjects: [ros2]}
 scenes: {count: 2, persons: [p0, p1], prefix: room}
