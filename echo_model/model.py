@@ -54,6 +54,10 @@ class EchoConfig:
     # that forecast pads the window the transformer sees and is what the decoder corrects.
     simlpe_path: bool = False
     simlpe_blocks: int = 48
+    # With path_gate the transformer works as without the path (padding and residual are the
+    # last pose) and the output is blended with the path's forecast by a learned weight per
+    # future frame and joint: pred = base + sigmoid(gate) * (echo - base).
+    path_gate: bool = False
 
     @property
     def window(self) -> int:
@@ -258,6 +262,8 @@ class EchoModel(nn.Module):
             from echo_model.simlpe import SiMLPeCore
 
             self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
+            if c.path_gate:
+                self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
 
     def forward(
         self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None, need_ind: bool = True
@@ -282,7 +288,7 @@ class EchoModel(nn.Module):
             base = residual_forecast(self.simlpe, obs)  # (B, P, H, J, 3) world, each person alone
             if c.person_frame:
                 base = to_frame(base, origin, rot)
-            ref = base
+            ref = base if not c.path_gate else last.expand(-1, -1, c.horizon, -1, -1)
         else:
             ref = last.expand(-1, -1, c.horizon, -1, -1)
         padded = torch.cat([x, ref], dim=2)  # (B, P, T, J, 3)
@@ -315,6 +321,10 @@ class EchoModel(nn.Module):
                 h0 = blk0(h0, h1)  # person 0 queries person 1
                 h1 = blk1(h1, h0)  # person 1 queries the refined person 0
             pred = self._decode(torch.stack([h0, h1], dim=1), ref)
+        if base is not None and c.path_gate:
+            w = torch.sigmoid(self.path_gate)  # (H, J, 1)
+            pred = base + w * (pred - base)
+            ind = None if ind is None else (pred if p == 1 else base + w * (ind - base))
         if c.person_frame:
             pred = from_frame(pred, origin, rot)
             ind = pred if p == 1 else (from_frame(ind, origin, rot) if ind is not None else None)

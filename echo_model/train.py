@@ -72,6 +72,7 @@ class TrainConfig:
     speed: float = 0.0               # speed augmentation: resample windows by a factor in [1-speed, 1+speed] (half of them)
     root_shift: float = 0.0          # std (m) of a random floor-plane shift of each person (the dyad's spacing varies)
     ema: float = 0.0                 # exponential moving average of the weights (0 = off); val and checkpoint use it
+    train_only: str | None = None    # comma-separated parameter-name prefixes to train; the rest is frozen
     simlpe_lr_scale: float = 0.3     # ECHO's siMLPe path learns at this share of lr (it diverges at 1e-3); 0 = frozen
     loss: LossWeights | None = None  # None: default_loss(model)
     model_config: dict = field(default_factory=dict)  # overrides of EchoConfig / MLPConfig
@@ -413,9 +414,10 @@ def _init_simlpe_path(model, path: str) -> None:
     except RuntimeError as exc:
         raise ValueError(f"--init-path {path}: does not fit the path (simlpe_blocks must equal its n_blocks): "
                          f"{str(exc).splitlines()[0]}") from None
-    out = model.decoder.net[-1]
-    torch.nn.init.zeros_(out.weight)
-    torch.nn.init.zeros_(out.bias)
+    if not model.config.path_gate:  # the decoder now corrects the path's forecast: start from it
+        out = model.decoder.net[-1]
+        torch.nn.init.zeros_(out.weight)
+        torch.nn.init.zeros_(out.bias)
     log.info("siMLPe path initialised from %s", path)
 
 
@@ -425,6 +427,16 @@ def _param_groups(model, cfg: TrainConfig) -> list[dict]:
     ``simlpe_lr_scale=0`` freezes the path (no gradient at all: a 48-block path's backward
     pass is most of a training step).
     """
+    if cfg.train_only:
+        prefixes = tuple(x.strip() for x in cfg.train_only.split(",") if x.strip())
+        chosen = []
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith(prefixes))
+            if p.requires_grad:
+                chosen.append(p)
+        if not chosen:
+            raise ValueError(f"--train-only {cfg.train_only!r}: matches no parameter")
+        return [{"params": chosen}]
     path = [p for n, p in model.named_parameters() if n.startswith("simlpe.")]
     rest = [p for n, p in model.named_parameters() if not n.startswith("simlpe.")]
     if not path or cfg.simlpe_lr_scale == 1.0:

@@ -57,6 +57,7 @@ def register(app: typer.Typer) -> None:
         init: Optional[str] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
         init_path: Optional[str] = typer.Option(None, "--init-path", help="ECHO's siMLPe path starts from this siMLPe checkpoint."),
         simlpe_lr_scale: float = typer.Option(0.3, "--simlpe-lr-scale", help="LR share of ECHO's siMLPe path."),
+        train_only: Optional[str] = typer.Option(None, "--train-only", help="Comma-separated parameter-name prefixes to train (the rest frozen)."),
         batch_size: int = typer.Option(64, "--batch-size", min=1),
         lr: float = typer.Option(1e-3, "--lr"),
         decay: float = typer.Option(0.93, "--decay", help="Per-epoch LR decay after the 5 warm-up epochs."),
@@ -96,7 +97,7 @@ def register(app: typer.Typer) -> None:
             val_data=[s.strip() for s in val.split(";") if s.strip()] if val else [], init=init, resume=resume,
             half=half, keep_state=keep_state, threads=threads, max_minutes=max_minutes,
             text_dropout=text_dropout, speed=speed, root_shift=root_shift, ema=ema, weight_decay=weight_decay,
-            paraphrases=not no_paraphrases, init_path=init_path, simlpe_lr_scale=simlpe_lr_scale,
+            paraphrases=not no_paraphrases, init_path=init_path, simlpe_lr_scale=simlpe_lr_scale, train_only=train_only,
             command=_command_line(ctx, "train"),
         )
         try:
