@@ -147,7 +147,13 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
     if only_robots and model is None:
         raise ValueError("only_robots needs the trained shared space to add the robots to")
     model = model or build_model(robots, human_local, cfg)
-    params = [p for r in robots for p in model.robot_parameters(r.name)] if only_robots else list(model.parameters())
+    if only_robots:
+        for p in model.parameters():
+            p.requires_grad_(False)
+        for r in robots:
+            for p in model.robot_parameters(r.name):
+                p.requires_grad_(True)
+    params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr)
     history: list[dict] = []
     first, prior_s = 1, 0.0

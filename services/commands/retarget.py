@@ -72,6 +72,9 @@ def register(app: typer.Typer) -> None:
         human_input: str = typer.Option("rot6d", "--human-input", help="Human side: rot6d (local bone rotations) | positions."),
         time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget in seconds over all resumed runs: the LR schedule follows it and training stops there (reported)."),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt (written every 2 min while training)."),
+        init: Optional[Path] = typer.Option(None, "--init", help="Start from this shared-space checkpoint's weights (new optimiser)."),
+        only_robots: bool = typer.Option(False, "--only-robots", help="With --init: train only the robots' encoders/decoders (the human side, hence a shared-space ECHO trained on it, stays valid)."),
+        cycle_weight: float = typer.Option(1.0, "--cycle-weight", help="Latent cycle term (keeps robot -> z -> robot exact on retargeted poses)."),
         eval_data: str = typer.Option(DEFAULT_TRAIN_EVAL_DATA, "--eval-data", help="Held-out human data to evaluate on after training ('' skips)."),
         ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="IK reference poses in that evaluation (default all, 0 skips)."),
         threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
@@ -96,11 +99,26 @@ def register(app: typer.Typer) -> None:
         models = [get_robot(n, robot_path) for n in names]
         humans = human_poses(data)
         cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit, latent_dim=latent_dim,
-                          human_input=human_input, weights=LossWeights(direction=direction_weight))
+                          human_input=human_input, weights=LossWeights(direction=direction_weight, cycle=cycle_weight))
+        if only_robots and init is None:
+            raise typer.BadParameter("--only-robots needs --init (the shared space whose human side stays)", param_hint="--only-robots")
+        start = None
+        if init is not None:
+            start, _, _ = ck.load(init)
+            for p in start.parameters():
+                p.requires_grad_(True)
+            if start.config.latent_dim != latent_dim or start.config.human_input != human_input:
+                raise typer.BadParameter(f"{init}: latent {start.config.latent_dim}, human input {start.config.human_input}; "
+                                         "pass the same --latent-dim/--human-input", param_hint="--init")
+            if sorted(start.config.robots) != sorted(m.name for m in models):
+                raise typer.BadParameter(f"{init} covers {sorted(start.config.robots)}, not {names}", param_hint="--init")
         command = ["echo-hri", "retarget", "train", "--robots", robots, "--out", str(out), "--data", data,
                    "--steps", str(steps), "--batch", str(batch), "--seed", str(seed), "--lr", str(lr),
                    "--direction-weight", str(direction_weight), "--latent-dim", str(latent_dim),
-                   "--human-input", human_input, "--eval-data", eval_data, "--threads", str(threads)]
+                   "--human-input", human_input, "--cycle-weight", str(cycle_weight), "--eval-data", eval_data,
+                   "--threads", str(threads)]
+        if init is not None:
+            command += ["--init", str(init)] + (["--only-robots"] if only_robots else [])
         if resume:
             command += ["--resume"]
         if time_limit is not None:
@@ -126,7 +144,7 @@ def register(app: typer.Typer) -> None:
             torch.save({**st, "train_config": cfg.to_dict(), "stages": [*stages, " ".join(shlex.quote(a) for a in command)]},
                        partial)
 
-        res = train(models, humans, cfg, resume=state, on_checkpoint=save_partial)
+        res = train(models, humans, cfg, model=start, resume=state, on_checkpoint=save_partial, only_robots=only_robots)
         meta = {"command": " ".join(shlex.quote(a) for a in command), "stages": [*stages, " ".join(shlex.quote(a) for a in command)],
                 "data": data, "human_poses": int(len(humans)), "train_config": cfg.to_dict(),
                 "steps_done": res.steps_done, "train_seconds": round(res.seconds, 1), "stopped_early": res.stopped_early,
