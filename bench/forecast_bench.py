@@ -1,22 +1,23 @@
-"""Forecast speed: ECHO (one shot) vs an autoregressive GRU of similar size, same run.
+"""Forecast speed: ECHO (one shot) vs siMLPe and an autoregressive GRU of similar size, same run.
 
-Measures, on CPU with ``--threads`` (default 2):
+Measures, on CPU for each of ``--threads`` (default 1,2):
 - latency of one dyad (batch 1): p50 / p99 / mean over ``--iters`` calls;
 - throughput for batches of 8 and 32 dyads (dyads per second);
 - training time per epoch: ms per optimizer step (batch 64, forward + backward + AdamW)
   times the steps of one epoch of ``--epoch-windows`` windows (SBU train, stride 2, min_future 5 = 2145).
 
-ECHO uses the shipped weights when present (speed does not depend on the weights' values);
-the AR baseline is untrained (same reason) and printed with its parameter count. Ratios are
-AR / ECHO measured in this run.
+ECHO and siMLPe use the shipped weights when present (speed does not depend on the weights'
+values, only on the config); the AR baseline is untrained (same reason) and printed with its
+parameter count. Ratios are between models measured in this run, at the same thread count.
 
-    python bench/forecast_bench.py [--threads 2] [--iters 300] [--json OUT]
+    python bench/forecast_bench.py [--threads 1,2] [--iters 300] [--no-train] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -26,6 +27,7 @@ import torch
 from echo_model import checkpoint as ckpt_io
 from echo_model.baselines import ARConfig, AutoregressiveBaseline
 from echo_model.model import EchoConfig, EchoModel, count_parameters
+from echo_model.simlpe import SiMLPe, SiMLPeConfig
 
 
 def _obs(b: int, seed: int = 0) -> torch.Tensor:
@@ -91,61 +93,69 @@ def train_step_ms(model, steps: int, batch: int, text: bool) -> float:
     return float(np.median(times))
 
 
+def _load(path, fallback):
+    if path.is_file():
+        return ckpt_io.load(path).build(), path.name
+    return fallback.eval(), f"{type(fallback).__name__} (untrained: {path.name} absent)"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts, each measured in this run")
     ap.add_argument("--iters", type=int, default=300)
     ap.add_argument("--seconds", type=float, default=2.0, help="per throughput measurement")
     ap.add_argument("--train-steps", type=int, default=6)
     ap.add_argument("--epoch-windows", type=int, default=2145)
     ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--no-train", action="store_true", help="skip the training-step timing")
     ap.add_argument("--json", dest="json_out")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    threads = [int(t) for t in str(args.threads).split(",") if t.strip()]
     torch.manual_seed(0)
 
-    if ckpt_io.DEFAULT_ECHO.is_file():
-        echo = ckpt_io.load(ckpt_io.DEFAULT_ECHO).build()
-        echo_src = str(ckpt_io.DEFAULT_ECHO.name)
-    else:
-        echo = EchoModel(EchoConfig()).eval()
-        echo_src = "EchoConfig() (no shipped weights)"
+    echo, echo_src = _load(ckpt_io.DEFAULT_ECHO, EchoModel(EchoConfig()))
+    simlpe, simlpe_src = _load(ckpt_io.DEFAULT_SIMLPE, SiMLPe(SiMLPeConfig()))
     ar = AutoregressiveBaseline(ARConfig()).eval()
-    models = {"echo": (echo, True), "autoregressive": (ar, False)}
+    models = {"echo": (echo, True), "simlpe": (simlpe, False), "autoregressive": (ar, False)}
 
     rows: dict[str, dict] = {}
     steps_per_epoch = -(-args.epoch_windows // args.batch_size)
-    for name, (m, text) in models.items():
-        lat = latency_ms(m, args.iters, text)
-        tp8 = throughput(m, 8, args.seconds, text)
-        tp32 = throughput(m, 32, args.seconds, text)
-        step = train_step_ms(m, args.train_steps, args.batch_size, text)
-        rows[name] = {
-            "params": count_parameters(m),
-            "latency_ms": lat,
-            "throughput_dyads_per_s": {"8": tp8, "32": tp32},
-            "train_step_ms": step,
-            "train_epoch_s": step * steps_per_epoch / 1000,
-        }
-    e, a = rows["echo"], rows["autoregressive"]
-    ratios = {
-        "latency_p50_ar_over_echo": a["latency_ms"]["p50"] / e["latency_ms"]["p50"],
-        "throughput32_echo_over_ar": e["throughput_dyads_per_s"]["32"] / a["throughput_dyads_per_s"]["32"],
-        "train_epoch_ar_over_echo": a["train_epoch_s"] / e["train_epoch_s"],
-    }
-    print(f"CPU {platform.processor() or platform.machine()}, torch {torch.__version__}, threads {args.threads}; "
-          f"ECHO weights: {echo_src}; epoch = {args.epoch_windows} windows / batch {args.batch_size}")
-    head = f"{'model':<15} {'params':>8} {'p50 ms':>8} {'p99 ms':>8} {'b8 dyad/s':>10} {'b32 dyad/s':>11} {'step ms':>8} {'epoch s':>8}"
+    for n_threads in threads:
+        torch.set_num_threads(n_threads)
+        for name, (m, text) in models.items():
+            row = {
+                "model": name, "threads": n_threads, "params": count_parameters(m),
+                "latency_ms": latency_ms(m, args.iters, text),
+                "throughput_dyads_per_s": {"8": throughput(m, 8, args.seconds, text),
+                                           "32": throughput(m, 32, args.seconds, text)},
+            }
+            if not args.no_train:
+                step = train_step_ms(m, args.train_steps, args.batch_size, text)
+                row.update(train_step_ms=step, train_epoch_s=step * steps_per_epoch / 1000)
+            rows[f"{name}@{n_threads}"] = row
+    ratios = {}
+    for t in threads:
+        e, s_, a = rows[f"echo@{t}"], rows[f"simlpe@{t}"], rows[f"autoregressive@{t}"]
+        ratios[f"latency_p50_echo_over_simlpe@{t}"] = e["latency_ms"]["p50"] / s_["latency_ms"]["p50"]
+        ratios[f"latency_p50_ar_over_echo@{t}"] = a["latency_ms"]["p50"] / e["latency_ms"]["p50"]
+        ratios[f"throughput32_echo_over_ar@{t}"] = e["throughput_dyads_per_s"]["32"] / a["throughput_dyads_per_s"]["32"]
+    print(f"CPU {platform.processor() or platform.machine()}, torch {torch.__version__}, load average "
+          f"{os.getloadavg()[0]:.1f}; ECHO: {echo_src}; siMLPe: {simlpe_src}; epoch = {args.epoch_windows} windows / "
+          f"batch {args.batch_size}")
+    head = (f"{'model':<15} {'thr':>3} {'params':>8} {'p50 ms':>8} {'p99 ms':>8} {'b8 dyad/s':>10} {'b32 dyad/s':>11}"
+            f" {'step ms':>8} {'epoch s':>8}")
     print(head)
     print("-" * len(head))
-    for name, r in rows.items():
-        print(f"{name:<15} {r['params']:>8} {r['latency_ms']['p50']:>8.2f} {r['latency_ms']['p99']:>8.2f} "
-              f"{r['throughput_dyads_per_s']['8']:>10.0f} {r['throughput_dyads_per_s']['32']:>11.0f} "
-              f"{r['train_step_ms']:>8.0f} {r['train_epoch_s']:>8.1f}")
+    for r in rows.values():
+        train_cols = (f" {r['train_step_ms']:>8.0f} {r['train_epoch_s']:>8.1f}" if "train_step_ms" in r else "")
+        print(f"{r['model']:<15} {r['threads']:>3} {r['params']:>8} {r['latency_ms']['p50']:>8.2f} "
+              f"{r['latency_ms']['p99']:>8.2f} {r['throughput_dyads_per_s']['8']:>10.0f} "
+              f"{r['throughput_dyads_per_s']['32']:>11.0f}{train_cols}")
     print("ratios: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
     if args.json_out:
         with open(args.json_out, "w") as f:
-            json.dump({"threads": args.threads, "echo_weights": echo_src, "epoch_windows": args.epoch_windows,
+            json.dump({"threads": threads, "echo_weights": echo_src, "simlpe_weights": simlpe_src,
+                       "load_average": os.getloadavg()[0], "epoch_windows": args.epoch_windows,
                        "batch_size": args.batch_size, "models": rows, "ratios": ratios}, f, indent=2)
 
 

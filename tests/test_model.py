@@ -241,3 +241,21 @@ def test_simlpe_and_echo_with_simlpe_path_start_as_zero_velocity_and_keep_invari
             a = model(obs)["pred"] @ rot.T + shift
             b = model(moved)["pred"]
             assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_path_gate_blends_the_plain_echo_and_the_simlpe_path():
+    cfg = replace(SMALL, use_dct=True, simlpe_path=True, simlpe_blocks=2, path_gate=True)
+    gated = _model(cfg)
+    plain = EchoModel(replace(cfg, simlpe_path=False, path_gate=False)).eval()
+    missing, unexpected = plain.load_state_dict(gated.state_dict(), strict=False)
+    assert not missing and unexpected and all(k.startswith(("simlpe.", "path_gate")) for k in unexpected)
+    obs = _skeleton_batch(2)
+    with torch.no_grad():
+        torch.nn.init.normal_(gated.simlpe.fc_out.weight, std=0.05)
+        base = gated(obs)["base"]
+        e = plain(obs)["pred"]
+        assert torch.allclose(gated(obs)["pred"], 0.5 * (base + e), atol=1e-5)  # gate 0 -> sigmoid 0.5
+        gated.path_gate.fill_(-30.0)
+        assert torch.allclose(gated(obs)["pred"], base, atol=1e-5)
+        gated.path_gate.fill_(30.0)
+        assert torch.allclose(gated(obs)["pred"], e, atol=1e-5)
