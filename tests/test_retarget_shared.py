@@ -82,3 +82,19 @@ def test_new_robot_gets_an_encoder_decoder_and_runs_through_hri_eval(tmp_path):
     other = build_model([jvrc], humans, TrainConfig(latent_dim=8, hidden=32, layers=1))
     with pytest.raises(ck.CheckpointError, match="human side"):
         st.load(sf, other)
+
+
+def test_shipped_shared_forecaster_fits_the_shipped_shared_space():
+    from echo_model.retarget import checkpoint as ck
+    from echo_model.retarget import shared_train as st
+
+    space, _, _ = ck.load(None)
+    model, meta = st.load(None, space)
+    assert meta["command"].startswith("echo-hri hri train")
+    obs = torch.zeros(1, 2, model.config.observe, 22, 3)
+    obs[..., :, 1] = torch.linspace(0, 1.5, 22)  # heights; hips/shoulders apart along x for a facing
+    obs[..., 1, 0], obs[..., 2, 0], obs[..., 16, 0], obs[..., 17, 0] = 0.1, -0.1, 0.2, -0.2
+    obs[:, 1, ..., 2] += 1.5
+    with torch.no_grad():
+        pred, _ = model.forecast_humans(obs)
+    assert pred.shape == (1, 2, model.config.horizon, 22, 3) and torch.isfinite(pred).all()

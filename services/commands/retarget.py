@@ -320,7 +320,7 @@ def register(app: typer.Typer) -> None:
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
                    "--d-model", str(d_model), "--layers", str(layers), "--lr", str(lr), "--seed", str(seed),
                    "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
-                   ["--checkpoint", str(checkpoint)] if checkpoint else [])
+                   ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
         meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),
                 "train_config": cfg.to_dict(), "torch_threads": threads,
                 **{k: v for k, v in summary.items() if k != "history"}}
