@@ -171,7 +171,8 @@ def save(path: str | Path, model: SharedForecaster, meta: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"format": FORMAT, "config": model.config.to_dict(), "latent_dim": model.space.config.latent_dim,
-                "human_fingerprint": human_fingerprint(model.space), "state_dict": model.echo.state_dict(),
+                "human_fingerprint": human_fingerprint(model.space), "echo_config": model.echo.config.to_dict(),
+                "state_dict": model.echo.state_dict(),
                 "meta": meta}, path)
     return path
 
@@ -193,5 +194,12 @@ def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster,
         raise CheckpointError(f"shared forecast checkpoint {path}: trained on another shared space's human side "
                               f"({blob['human_fingerprint']} vs {human_fingerprint(space)})")
     model = SharedForecaster(space, SharedForecastConfig(**blob["config"]))
-    model.echo.load_state_dict(blob["state_dict"])
+    built = model.echo.config.to_dict()
+    changed = {k: (v, built.get(k)) for k, v in blob.get("echo_config", {}).items() if built.get(k) != v}
+    if changed:  # the ECHO trunk's code moved on (e.g. new default switches): say so rather than mis-load
+        raise CheckpointError(f"shared forecast checkpoint {path}: ECHO trunk config differs (saved, now): {changed}")
+    try:
+        model.echo.load_state_dict(blob["state_dict"])
+    except RuntimeError as exc:
+        raise CheckpointError(f"shared forecast checkpoint {path}: weights do not fit this ECHO trunk ({exc})") from exc
     return model.eval(), blob.get("meta", {})
