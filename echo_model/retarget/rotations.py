@@ -86,30 +86,44 @@ def bone_lengths(local) -> torch.Tensor:
     return bone_vectors(local).norm(dim=-1)
 
 
+def _depth_levels() -> tuple[tuple[int, ...], ...]:
+    """Bones grouped by depth in the tree (parents always in an earlier group)."""
+    depth: list[int] = []
+    for b in range(NUM_BONES):
+        depth.append(0 if BONE_PARENT[b] < 0 else depth[BONE_PARENT[b]] + 1)
+    return tuple(tuple(b for b in range(NUM_BONES) if depth[b] == d) for d in range(max(depth) + 1))
+
+
+_LEVELS = _depth_levels()
+
+
 def positions_to_rotations(local) -> torch.Tensor:
     """(..., 22, 3) body-frame poses → (..., 21, 3, 3) bone rotations relative to the parent bone.
 
     A zero-length bone (e.g. a Kinect foot copied from the ankle) keeps its rest direction.
     Computed in float64 (a bone nearly opposite its rest direction is ill-conditioned), returned
-    in the input's dtype.
+    in the input's dtype; all bones of one tree depth at once.
     """
     vec = bone_vectors(local)
     dtype = vec.dtype
     vec = vec.double()
     rest = torch.as_tensor(REST_DIRECTIONS, dtype=vec.dtype, device=vec.device).expand(vec.shape)
     n = vec.norm(dim=-1, keepdim=True)
-    glob: list[torch.Tensor] = []
-    loc: list[torch.Tensor] = []
-    for b in range(NUM_BONES):
-        pb = BONE_PARENT[b]
-        parent = glob[pb] if pb >= 0 else None
-        d = torch.where(n[..., b, :] > 1e-6, vec[..., b, :] / n[..., b, :].clamp_min(_EPS), rest[..., b, :]
-                        if parent is None else (parent @ rest[..., b, :, None])[..., 0])
-        d_in_parent = d if parent is None else (parent.transpose(-1, -2) @ d[..., None])[..., 0]
-        r_local = minimal_rotation(rest[..., b, :], d_in_parent)
-        loc.append(r_local)
-        glob.append(r_local if parent is None else parent @ r_local)
-    return torch.stack(loc, dim=-3).to(dtype)
+    unit = vec / n.clamp_min(_EPS)
+    eye = torch.eye(3, dtype=vec.dtype, device=vec.device)
+    glob = eye.expand(*vec.shape[:-1], 3, 3).clone()  # (..., 21, 3, 3) filled level by level
+    loc = torch.empty_like(glob)
+    for level in _LEVELS:
+        idx = list(level)
+        parents = [BONE_PARENT[b] for b in idx]
+        parent = glob[..., parents, :, :] if parents[0] >= 0 else eye.expand(*vec.shape[:-2], len(idx), 3, 3)
+        r = rest[..., idx, :]
+        d = torch.where(n[..., idx, :] > 1e-6, unit[..., idx, :], (parent @ r[..., None])[..., 0])
+        d_in_parent = (parent.transpose(-1, -2) @ d[..., None])[..., 0]
+        r_local = minimal_rotation(r, d_in_parent)
+        loc[..., idx, :, :] = r_local
+        glob[..., idx, :, :] = parent @ r_local
+    return loc.to(dtype)
 
 
 def rotations_to_positions(rot, lengths) -> torch.Tensor:
