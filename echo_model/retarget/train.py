@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from echo_model.progress import QUIET, Progress
 from echo_model.retarget import losses as L
 from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
 from echo_model.retarget.rotations import bone_lengths
@@ -127,7 +128,8 @@ def total_loss(terms: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
 
 def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
           model: SharedSpace | None = None, resume: dict | None = None,
-          on_checkpoint: Callable[[dict], None] | None = None, only_robots: bool = False) -> TrainResult:
+          on_checkpoint: Callable[[dict], None] | None = None, only_robots: bool = False,
+          progress: Progress = QUIET) -> TrainResult:
     """Train (or continue) for ``cfg.steps`` steps in all, or until ``cfg.time_limit_s`` (this run).
 
     ``only_robots``: train just ``robots``' encoders/decoders inside the existing latent of
@@ -177,7 +179,9 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
         return {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                 "seconds": prior_s + time.perf_counter() - t0, "history": history}
 
+    bar = progress("retarget train", total=cfg.steps, initial=first - 1, unit="step")
     for step in range(first, cfg.steps + 1):
+        bar.update()
         # Exponential decay over whichever budget (steps or wall time) runs out first.
         progress = (step - 1) / max(cfg.steps, 1)
         if cfg.time_limit_s:
@@ -213,6 +217,7 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
             if stopped:
                 log.warning("time limit %.0fs reached at step %d of %d", cfg.time_limit_s, step, cfg.steps)
             break
+    bar.close()
     if on_checkpoint is not None:
         on_checkpoint(state())
     model.eval()

@@ -65,8 +65,8 @@ def register(app: typer.Typer) -> None:
         data: str = typer.Option(DEFAULT_TRAIN_DATA, "--data", help="Human pose data spec (see echo_model.data.spec)."),
         steps: int = typer.Option(3000, "--steps", min=1, help="Optimiser steps."),
         batch: int = typer.Option(256, "--batch", min=2, help="Human poses per step (and robot samples per robot)."),
-        seed: int = typer.Option(0, "--seed"),
-        lr: float = typer.Option(1e-3, "--lr"),
+        seed: int = typer.Option(0, "--seed", help="Random seed."),
+        lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
         direction_weight: float = typer.Option(5.0, "--direction-weight", help="FK segment-direction term (0 = pure ImitationNet-style losses)."),
         latent_dim: int = typer.Option(12, "--latent-dim", min=1, help="Shared latent size (below the smallest robot's joint count: it compresses)."),
         human_input: str = typer.Option("rot6d", "--human-input", help="Human side: rot6d (local bone rotations) | positions."),
@@ -80,10 +80,12 @@ def register(app: typer.Typer) -> None:
         threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
         robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
         robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Train the shared space on human poses + robot poses sampled inside the joint limits."""
         import torch
 
+        from echo_model.progress import Progress
         from echo_model.retarget import checkpoint as ck
         from echo_model.retarget.data import human_poses
         from echo_model.retarget.evaluate import evaluate
@@ -144,7 +146,8 @@ def register(app: typer.Typer) -> None:
             torch.save({**st, "train_config": cfg.to_dict(), "stages": [*stages, " ".join(shlex.quote(a) for a in command)]},
                        partial)
 
-        res = train(models, humans, cfg, model=start, resume=state, on_checkpoint=save_partial, only_robots=only_robots)
+        res = train(models, humans, cfg, model=start, resume=state, on_checkpoint=save_partial, only_robots=only_robots,
+                    progress=Progress(quiet=quiet))
         meta = {"command": " ".join(shlex.quote(a) for a in command), "stages": [*stages, " ".join(shlex.quote(a) for a in command)],
                 "data": data, "human_poses": int(len(humans)), "train_config": cfg.to_dict(),
                 "steps_done": res.steps_done, "train_seconds": round(res.seconds, 1), "stopped_early": res.stopped_early,
@@ -168,9 +171,9 @@ def register(app: typer.Typer) -> None:
         robot_poses: int = typer.Option(5000, "--robot-poses", min=1, help="Held-out sampled robot poses for joint MSE."),
         ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="Per-pose IK reference on this many poses (default all; 0 skips it)."),
         ik_iters: int = typer.Option(100, "--ik-iters", min=1, help="Adam iterations of the IK reference."),
-        seed: int = typer.Option(12345, "--seed"),
-        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
-        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+        seed: int = typer.Option(12345, "--seed", help="Random seed."),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
     ) -> None:
         """Whole-body segment errors (human → robot) beside a per-pose IK reference, and joint MSE."""
         import torch
@@ -189,15 +192,15 @@ def register(app: typer.Typer) -> None:
 
     @rt.command("demo")
     def demo_cmd(
-        robot: str = typer.Option(..., "--robot"),
+        robot: str = typer.Option(..., "--robot", help="Robot name (or config YAML)."),
         data: str = typer.Option(..., "--data", help="Data spec; one sequence of it is retargeted."),
         out: Path = typer.Option(..., "--out", help="Folder for trajectory.json, trajectory.npz, strip.png."),
-        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint"),
+        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Default: the shipped checkpoint."),
         sequence: int = typer.Option(0, "--sequence", min=0, help="Index of the sequence in the spec."),
         person: int = typer.Option(0, "--person", min=0, help="Which person of the sequence the robot imitates."),
         frames: int = typer.Option(6, "--frames", min=1, help="Frames drawn in the strip."),
-        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
-        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
     ) -> None:
         """Retarget one sequence; write the robot trajectory (JSON + NPZ) and a stick-figure strip."""
         import numpy as np
@@ -240,13 +243,13 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Shared-space checkpoint to write: the old one plus this robot."),
         checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Trained shared space to join (default: shipped)."),
         data: str = typer.Option(DEFAULT_TRAIN_DATA, "--data", help="Human poses for the semantic terms."),
-        steps: int = typer.Option(3000, "--steps", min=1),
-        batch: int = typer.Option(256, "--batch", min=2),
-        time_limit: Optional[float] = typer.Option(None, "--time-limit"),
-        seed: int = typer.Option(0, "--seed"),
-        threads: int = typer.Option(1, "--threads", min=1),
-        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
-        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+        steps: int = typer.Option(3000, "--steps", min=1, help="Optimiser steps."),
+        batch: int = typer.Option(256, "--batch", min=2, help="Samples per step."),
+        time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget in seconds (the LR schedule follows it)."),
+        seed: int = typer.Option(0, "--seed", help="Random seed."),
+        threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
     ) -> None:
         """Train a new robot's encoder/decoder into an existing latent (human side, other robots and ECHO untouched)."""
         import torch
@@ -282,15 +285,15 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Shared-space ECHO checkpoint (.pt); a .json beside it."),
         data: str = typer.Option("sbu?split=train", "--data", help="Human–human data (no robot is ever seen)."),
         checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Frozen shared space (default: shipped)."),
-        steps: int = typer.Option(20000, "--steps", min=1),
-        batch: int = typer.Option(64, "--batch", min=1),
+        steps: int = typer.Option(20000, "--steps", min=1, help="Optimiser steps."),
+        batch: int = typer.Option(64, "--batch", min=1, help="Samples per step."),
         d_model: int = typer.Option(64, "--d-model", min=8),
         layers: int = typer.Option(1, "--layers", min=1, help="Self-attention layers and refinement iterations."),
-        lr: float = typer.Option(1e-3, "--lr"),
+        lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
         time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget over all resumed runs."),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt."),
-        seed: int = typer.Option(0, "--seed"),
-        threads: int = typer.Option(1, "--threads", min=1),
+        seed: int = typer.Option(0, "--seed", help="Random seed."),
+        threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
     ) -> None:
         """Train ECHO on frozen shared-space tokens of two humans."""
         import torch
@@ -337,8 +340,8 @@ def register(app: typer.Typer) -> None:
         shared: Optional[Path] = typer.Option(None, "--shared", help="Shared-space ECHO (default: shipped)."),
         echo: Optional[str] = typer.Option(None, "--echo", help="xyz ECHO for forecast_then_retarget (default: shipped; 'none' skips)."),
         stride: int = typer.Option(1, "--stride", min=1),
-        robot_path: Optional[str] = typer.Option(None, "--robot-path"),
-        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config"),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
+        robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
     ) -> None:
         """shared vs forecast_then_retarget on real dyads with person 1 replaced by the robot."""
         import torch
