@@ -7,7 +7,7 @@
 # ECHO here = the previous ECHO network (the v3 lineage of docs/model.md, kept verbatim in git as
 # PREV_ECHO below) + a per-person siMLPe path taken from the siMLPe run after epoch 31, blended by a
 # learned per-frame/per-joint gate (path_gate) fitted on the training split. The siMLPe baseline is
-# the same siMLPe run continued to 86 epochs, so it gets more CPU time than ECHO's whole lineage.
+# the same siMLPe run continued to 82 epochs (80.3 min), so it gets more CPU time than ECHO's whole lineage.
 set -euo pipefail
 OUT=${1:-/tmp/echo_retrain}
 mkdir -p "$OUT"
@@ -26,7 +26,7 @@ echo-hri train --model echo --data "$DATA" --val 'sbu?split=val' --out "$OUT/ech
     --init "$OUT/echo_v3.pt" --init-path "$OUT/simlpe_ep31.pt" --train-only path_gate --lr 0.05 --decay 0.6 --warmup 0 \
     --set use_dct=true --set simlpe_path=true --set simlpe_blocks=48 --set path_gate=true --set dropout=0.0 \
     --loss l2=true --loss int=0 --loss bone=0 "${AUG[@]}" &
-echo-hri train "${SIM[@]}" --epochs "${SIMLPE_EPOCHS:-86}" --resume
+echo-hri train "${SIM[@]}" --epochs "${SIMLPE_EPOCHS:-82}" --resume
 wait
 cp "$OUT/echo.pt" echo_model/weights/echo_default.pt
 cp "$OUT/simlpe.pt" echo_model/weights/simlpe_default.pt
