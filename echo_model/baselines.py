@@ -14,13 +14,13 @@ so the trainer, evaluator and checkpoints treat all models alike.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import TemporalMLP, dct_matrix, from_frame, person_frame, to_frame
+from echo_model.model import TemporalMLP, WindowConfig, dct_matrix, from_frame, person_frame, to_frame
 
 
 def _check_obs(obs, fn: str) -> None:
@@ -52,7 +52,7 @@ def constant_velocity(obs, horizon: int):
 
 
 @dataclass(frozen=True)
-class MLPConfig:
+class MLPConfig(WindowConfig):
     num_joints: int = 22
     observe: int = 15
     horizon: int = 45
@@ -61,19 +61,6 @@ class MLPConfig:
     use_dct: bool = True
     use_l_ind: bool = True  # read by the trainer (the MLP's only output is its "individual" forecast)
 
-    @property
-    def window(self) -> int:
-        return self.observe + self.horizon
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "MLPConfig":
-        unknown = set(d) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"MLPConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
 
 
 class MLPBaseline(nn.Module):
@@ -111,20 +98,13 @@ class MLPBaseline(nn.Module):
 
 
 @dataclass(frozen=True)
-class ARConfig:
+class ARConfig(WindowConfig):
     num_joints: int = 22
     observe: int = 15
     horizon: int = 45
     persons: int = 2
     hidden: int = 256
     layers: int = 2
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ARConfig":
-        return cls(**d)
 
 
 class AutoregressiveBaseline(nn.Module):

@@ -27,8 +27,30 @@ L_HIP, R_HIP = JOINT_INDEX["l_hip"], JOINT_INDEX["r_hip"]
 L_SHOULDER, R_SHOULDER = JOINT_INDEX["l_shoulder"], JOINT_INDEX["r_shoulder"]
 
 
+class WindowConfig:
+    """What every forecaster config shares: a window of ``observe + horizon`` frames, and a strict
+    dict form (an unknown key in a checkpoint is an error, not silently dropped)."""
+
+    observe: int
+    horizon: int
+
+    @property
+    def window(self) -> int:
+        return self.observe + self.horizon
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        unknown = set(d) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
+        return cls(**d)
+
+
 @dataclass(frozen=True)
-class EchoConfig:
+class EchoConfig(WindowConfig):
     """Hyper-parameters and the Table-3 ablation switches."""
 
     num_joints: int = 22
@@ -59,20 +81,6 @@ class EchoConfig:
     # future frame and joint: pred = base + sigmoid(gate) * (echo - base).
     path_gate: bool = False
 
-    @property
-    def window(self) -> int:
-        return self.observe + self.horizon
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "EchoConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"EchoConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
 
 
 # Named ablations of Table 3, as config changes from the full model.

@@ -20,16 +20,16 @@ per-person path (``EchoConfig.simlpe_path``).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import dct_matrix, from_frame, person_frame, to_frame
+from echo_model.model import WindowConfig, dct_matrix, from_frame, person_frame, to_frame
 
 
 @dataclass(frozen=True)
-class SiMLPeConfig:
+class SiMLPeConfig(WindowConfig):
     num_joints: int = 22
     observe: int = 15
     horizon: int = 45
@@ -37,19 +37,6 @@ class SiMLPeConfig:
     use_dct: bool = True
     use_l_ind: bool = True      # read by the trainer (its forecast is its individual one)
 
-    @property
-    def window(self) -> int:
-        return self.observe + self.horizon
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SiMLPeConfig":
-        unknown = set(d) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"SiMLPeConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
 
 
 class TemporalFC(nn.Module):
