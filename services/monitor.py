@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from echo_model.robots.tracking import tracking_report
+
 log = logging.getLogger("echo.monitor")
 
 E2E = ("capture_to_skeleton", "capture_to_forecast", "capture_to_target", "capture_to_command", "capture_to_state")
@@ -44,6 +46,7 @@ STAGES = ("capture_to_skeleton", "forecast_wait", "inference", "forecast_hop", "
           "target_to_command", "capture_to_forecast", "capture_to_target", "capture_to_command", "capture_to_state")
 HISTORY = 60_000  # latency samples kept per stage (for the window and --plot): ~30 min at 30 Hz
 WINDOW_S = 10.0
+COMMAND_RING = 256  # recent commands per robot kept to pair joint states with (about 1 s at 200 Hz)
 STALL_S = 0.5  # silent this long while heard in the window: STALLED
 RATE_WINDOW_S = 2.0
 PERIODIC = ("stats", "intent", "health", "state")  # streams that are not expected at a steady rate
@@ -110,7 +113,8 @@ class MonitorState:
     ``window_s``: the figures of ``snapshot`` cover the last this many seconds (None: everything).
     """
 
-    def __init__(self, namespace: str, window_s: float | None = WINDOW_S) -> None:
+    def __init__(self, namespace: str, window_s: float | None = WINDOW_S,
+                 joint_groups: dict[str, tuple[str, ...]] | None = None) -> None:
         self.namespace = namespace
         self.window_s = window_s
         self.started_ns = time.time_ns()
@@ -126,6 +130,9 @@ class MonitorState:
         self._forecast_pub: dict[tuple[str, int], int] = {}  # (scene, input) -> forecast publish time
         self._target_rx: dict[tuple[str, int], int] = {}  # (robot, input) -> target receive time
         self._robot_scene: dict[str, str] = {}
+        self.joint_groups = joint_groups  # the robot config's controllers; None: one group "all"
+        self._commands: dict[str, deque] = {}  # robot -> recent JointCommands, to pair states by seq
+        self.tracking: dict[str, deque] = {}  # joint group -> (t_ns, |measured - commanded| max, mrad)
 
     def _add(self, stage: str, t_ns: int, ms: float) -> None:
         self.samples[stage].append((t_ns, float(ms)))
@@ -203,6 +210,7 @@ class MonitorState:
             self._add("forecast_to_target", rx, (rx - published) / 1e6)
 
     def _on_command(self, key: str, msg: Any, rx: int) -> None:
+        self._commands.setdefault(msg.robot, deque(maxlen=COMMAND_RING)).append(msg)
         if not self._first(("command", key), msg.input_capture_time_ns):
             return
         stamp = msg.stamp_ns or rx
@@ -214,6 +222,13 @@ class MonitorState:
     def _on_state(self, key: str, msg: Any, rx: int) -> None:
         if self._first(("state", key), msg.input_capture_time_ns):
             self._add("capture_to_state", rx, ((msg.stamp_ns or rx) - msg.input_capture_time_ns) / 1e6)
+        # Tracking error, paired exactly: the state names the command it was measured under.
+        cmd = next((c for c in reversed(self._commands.get(msg.robot, ())) if c.seq == msg.command_seq), None)
+        if cmd is None or not msg.command_seq:
+            return
+        report = tracking_report([cmd], [msg], self.joint_groups)
+        for group, v in report["groups"].items():
+            self.tracking.setdefault(group, deque(maxlen=HISTORY)).append((rx, v["max"] * 1e3))
 
     def _on_intent(self, key: str, msg: Any, rx: int) -> None:
         intent = self.intents.setdefault(msg.scene, _Intent())
@@ -270,6 +285,7 @@ class MonitorState:
                     "gaps_s": list(h.gaps_s) if h else [],
                     "stats": self.stats.get(name),
                 }
+            tracking = {g: _summary([e for t, e in v if t >= lo]) for g, v in sorted(self.tracking.items())}
             intents = {scene: {"intent": i.text, "since_s": round((now_ns - i.since_ns) / 1e9, 3) if i.since_ns else None,
                                "requested": i.requested,
                                "requested_s": round((now_ns - i.requested_ns) / 1e9, 3) if i.requested_ns else None}
@@ -281,6 +297,7 @@ class MonitorState:
                 "streams": streams,
                 "stalled": [k for k, s in streams.items() if s["status"] == "STALLED"],
                 "latency_ms": latency,
+                "tracking_error_mrad": tracking,
                 "intents": intents,
                 "services": services,
                 "undecodable": dict(self.undecodable),
@@ -312,6 +329,14 @@ def render_table(snap: dict[str, Any]) -> Any:
             s["status"], f"[dim]{s['status']}[/]")
         streams.add_row(key.removeprefix(prefix), s["kind"], str(s["count"]), f"{s['recent_rate_hz']:.1f}", status)
     parts = [lat, streams]
+    if snap.get("tracking_error_mrad"):
+        track = Table(title=f"robot tracking error |measured - commanded|, mrad or mm ({window})")
+        for col in ("joint group", "p50", "p99", "max", "n"):
+            track.add_column(col, justify="left" if col == "joint group" else "right")
+        for group, v in snap["tracking_error_mrad"].items():
+            if v["window_count"]:
+                track.add_row(group, ms(v["p50"]), ms(v["p99"]), ms(v["max"]), str(v["window_count"]))
+        parts.append(track)
     if snap.get("intents"):
         intents = Table(title="intents")
         for col in ("scene", "forecasts use", "since s", "last requested"):
@@ -357,13 +382,27 @@ def write_plot(history: dict[str, list[tuple[int, float]]], path: str | Path, st
     return path
 
 
+def _joint_groups(profile: Any) -> dict[str, tuple[str, ...]] | None:
+    """The profile robot's controller groups (None without a robot or a config that names them)."""
+    robot = getattr(profile, "robot", None)
+    if robot is None:
+        return None
+    from echo_model.robots.registry import default_registry
+
+    try:
+        return default_registry().config(robot.name).joint_groups() or None
+    except (KeyError, ValueError) as exc:
+        log.warning("robot %s: no joint groups for the tracking table (%s); one group 'all'", robot.name, exc)
+        return None
+
+
 def run(profile: Any, duration_s: float | None = None, json_out: str | Path | None = None,
         live: bool = True, refresh_hz: float = 2.0, plot: str | Path | None = None) -> dict[str, Any]:
     """Monitor ``profile``'s namespace until Ctrl-C or ``duration_s``; returns the final snapshot."""
     from protocol import keys
     from services.runtime import Service
 
-    state = MonitorState(profile.namespace)
+    state = MonitorState(profile.namespace, joint_groups=_joint_groups(profile))
     svc = Service("monitor", profile)
     svc.start()
     try:

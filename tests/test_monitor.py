@@ -153,3 +153,35 @@ def test_rolling_window_stalls_intents_and_plot(tmp_path):
     assert "'shake hands'" in console.export_text()
     out = write_plot(st.history(), tmp_path / "latency.png", t0)
     assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tracking_error_per_joint_group_pairs_each_state_with_its_command():
+    """|measured - commanded| per controller group, paired by command_seq (not by time)."""
+    from protocol.messages import JointState
+
+    ns = "trk"
+    groups = {"arm": ("a1", "a2"), "head": ("h1",)}
+    state = MonitorState(ns, joint_groups=groups)
+    names = ["a1", "a2", "h1"]
+    t0 = time.time_ns()
+    for seq in (1, 2):
+        cmd = JointCommand("r", names, np.array([0.1, 0.2, 0.3]) * seq, np.zeros(3), np.zeros(3), t0 + seq, t0, seq)
+        state.on_message(keys.robot_command(ns, "r"), encode(cmd), t0 + seq)
+    # Measured under command 1 (arm a2 off by 5 mrad, head by 1 mrad), then under command 2 exactly.
+    measured = [(1, [0.1, 0.205, 0.301]), (2, [0.2, 0.4, 0.6])]
+    for k, (cseq, pos) in enumerate(measured):
+        st = JointState("r", names, np.array(pos), t0 + 10 + k, k + 1, command_seq=cseq, input_capture_time_ns=t0)
+        state.on_message(keys.robot_state(ns, "r"), encode(st), t0 + 10 + k)
+    # A state naming a command the monitor never saw is not paired.
+    st = JointState("r", names, np.zeros(3), t0 + 20, 3, command_seq=99, input_capture_time_ns=t0)
+    state.on_message(keys.robot_state(ns, "r"), encode(st), t0 + 20)
+    snap = state.snapshot(now_ns=t0 + 30)
+    arm, head = snap["tracking_error_mrad"]["arm"], snap["tracking_error_mrad"]["head"]
+    assert arm["window_count"] == head["window_count"] == 2
+    assert arm["max"] == pytest.approx(5.0, abs=1e-3) and head["max"] == pytest.approx(1.0, abs=1e-3)
+    assert arm["p50"] == pytest.approx(2.5, abs=1e-3)
+    from rich.console import Console
+
+    console = Console(record=True, width=120)
+    console.print(render_table(snap))
+    assert "tracking error" in console.export_text()
