@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from echo_model.progress import QUIET, Progress
+
 from echo_model.baselines import constant_velocity, zero_velocity
 from echo_model.metrics import error_sums, horizon_indices
 
@@ -149,6 +151,7 @@ def evaluate(
     bootstrap: int = BOOTSTRAP,
     seed: int = 0,
     text_encoder=None,
+    progress: Progress = QUIET,
 ) -> EvalResult:
     """Errors of ECHO, Zero-/Constant-Velocity and (if present) siMLPe and the MLP on ``spec``.
 
@@ -174,6 +177,9 @@ def evaluate(
     from echo_model.text import TextEncoder
 
     warnings: list[str] = []
+    # One step per stage: the data, then each method (the model runs dominate on a CPU).
+    bar = progress("eval", total=6, unit="step")
+    bar.set_postfix_str("loading data")
     seqs = [resample(s, FPS) for s in load(spec)]
     if not seqs:
         raise ValueError(f"data spec {spec!r}: no sequences")
@@ -186,18 +192,24 @@ def evaluate(
     if len(w) == 0:
         raise ValueError(f"data spec {spec!r}: no window holds {observe_s} s + {max(horizons_s)} s")
 
+    bar.update()
     texts = window_texts(w, intent)
     scores: dict[str, Scores] = {}
     encoder = text_encoder or TextEncoder()  # callers evaluating many times pass one (the model loads once)
     echo_path = Path(checkpoint) if checkpoint else ckpt_io.DEFAULT_ECHO
     echo = ckpt_io.load(echo_path)
     echo_name = "echo" if echo.kind == "echo" else echo.kind  # an mlp/simlpe checkpoint is reported as such
+    bar.set_postfix_str(f"{echo_name} on {len(w)} windows")
     scores[echo_name] = Scores.of(_model_pred(echo, w, texts, observe, max_h, encoder, echo_path), w.fut, w.fut_valid, idx)
+    bar.update()
     scores["zero_velocity"] = Scores.of(zero_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
     scores["constant_velocity"] = Scores.of(constant_velocity(w.obs, max_h), w.fut, w.fut_valid, idx)
+    bar.update(2)
     for name, given, default in (("simlpe", simlpe_checkpoint, ckpt_io.DEFAULT_SIMLPE), ("mlp", mlp_checkpoint, ckpt_io.DEFAULT_MLP)):
+        bar.update()
         if name in scores:
             continue
+        bar.set_postfix_str(name)
         path = Path(given) if given else default
         if path.is_file():
             ck = ckpt_io.load(path)
@@ -206,6 +218,7 @@ def evaluate(
             msg = f"{'MLP' if name == 'mlp' else 'siMLPe'} baseline checkpoint {path} not found: the {name} row is omitted"
             log.warning(msg)
             warnings.append(msg)
+    bar.close()
     clip_ids, clip = np.unique(w.seq_index, return_inverse=True)
     rng = np.random.default_rng(seed)
     n_clips = len(clip_ids)

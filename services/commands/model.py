@@ -123,9 +123,11 @@ def register(app: typer.Typer) -> None:
                                                "reduced to what the data holds)."),
         json_out: Optional[str] = typer.Option(None, "--json", help="Write the result JSON here."),
         plot_out: Optional[str] = typer.Option(None, "--plot", help="Write an error-vs-horizon PNG here."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Evaluate ECHO vs Zero-/Constant-Velocity, siMLPe and the MLP baseline (errors in mm, 95 % CI over clips)."""
         from echo_model.evaluate import evaluate, format_table, plot, write_json
+        from echo_model.progress import Progress
 
         hs = None
         if horizons:
@@ -135,7 +137,7 @@ def register(app: typer.Typer) -> None:
                 raise typer.BadParameter(f"--horizons {horizons!r}: expected comma-separated seconds") from None
         try:
             res = evaluate(data, checkpoint=checkpoint, observe_s=observe, horizons_s=hs, mlp_checkpoint=mlp,
-                           intent=intent, simlpe_checkpoint=simlpe)
+                           intent=intent, simlpe_checkpoint=simlpe, progress=Progress(quiet=quiet))
         except ValueError as exc:  # SpecError, CheckpointError, bad option: one clear line
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
