@@ -293,6 +293,14 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
     sched = Scheduler(scenes, forecaster.observe_frames, cfg.stale_after_ms, cfg.grace_ms, cfg.batch_window_ms,
                       cfg.max_future_ms, cfg.failover_ms)
     forecaster.warm_up()  # the sentence encoder loads now, not at the first intent
+    hri = None
+    if cfg.hri == "shared":  # the robot's targets from this worker (services.hri_shared)
+        from services.hri_shared import SharedRobotForecaster
+
+        hri = SharedRobotForecaster.load(cfg, profile, forecaster.fps)
+        if hri.observe > forecaster.observe_frames:
+            raise ValueError(f"{profile.path}: services.{name}.shared_checkpoint: observes {hri.observe} frames, "
+                             f"the forecast checkpoint only {forecaster.observe_frames}")
     svc = Service(f"{name}_standby" if standby else name, profile)
     svc.start(healthy=False)
     # A worker of a standby pair starting while the other holds the active token is the standby.
@@ -348,11 +356,43 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
             svc.publish(keys.forecast(svc.ns, job.scene), msg)
             svc.stats.latency("capture_to_forecast", (now - job.input_capture_ns) / 1e6)
             svc.stats.latency("inference", ms)
+            if hri is not None and job.scene == profile.robot.scene:
+                robot_target(job, msg)
         svc.stats.count("batches")
 
     def release() -> None:
         held[0] = False
         flush()
+
+    def robot_target(job: Job, forecast: Any) -> None:
+        target, source = hri.target(job.scene, job.persons, job.obs, job.input_capture_ns, forecast.timings_ms)
+        if target is None:
+            svc.stats.count(f"hri.skipped.{source}")
+            return
+        svc.publish(keys.robot_target(svc.ns, hri.robot), target)
+        svc.stats.count(f"hri.robot_past.{source}")
+        svc.stats.latency("capture_to_target", (time.time_ns() - target.input_capture_time_ns) / 1e6)
+        svc.stats.latency("hri", target.timings_ms["hri"])
+        if target.clamped:
+            svc.stats.count("clamped", target.clamped)
+
+    def robot_stream(hist: Any, stream: str) -> Any:
+        def on_sample(msg: Any) -> None:
+            why = hist.add(msg.joint_names, msg.positions, msg.stamp_ns)
+            if why is not None:
+                svc.stats.count(f"hri.dropped_{stream}.{why}")
+                if (stream, why) not in warned_hri:
+                    warned_hri.add((stream, why))
+                    svc.log.warning("robot %s %s dropped: %s (further ones counted in hri.dropped_%s.%s)",
+                                    hri.robot, stream, why, stream, why)
+        return on_sample
+
+    warned_hri: set[tuple[str, str]] = set()
+    if hri is not None:
+        svc.subscribe(keys.robot_state(svc.ns, hri.robot), robot_stream(hri.state, "state"))
+        svc.subscribe(keys.robot_command(svc.ns, hri.robot), robot_stream(hri.command, "command"))
+        svc.log.info("hri: shared: forecasting robot %s as %s of scene %s (partner %s)", hri.robot, hri.person,
+                     profile.robot.scene, hri.human)
 
     intents = IntentConditioner(svc, forecaster, sched.set_intent)
     for scene in scenes:

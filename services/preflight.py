@@ -114,7 +114,9 @@ def _secrets(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
 
 
 def _robot(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
-    if profile.robot is None or not _kinds(profile, names) & {"retarget", "smooth", "sim", "ros2"}:
+    shared = any(isinstance(profile.services[n], ForecastConfig) and profile.services[n].hri == "shared"
+                 for n in names if n in profile.services)
+    if profile.robot is None or not (shared or _kinds(profile, names) & {"retarget", "smooth", "sim", "ros2"}):
         return
     from echo_model.robots import get_robot
 
@@ -200,6 +202,8 @@ def _checkpoints(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]
                 from echo_model import checkpoint as ckpt_io
 
                 ckpt_io.load(ckpt_io.DEFAULT_ECHO if cfg.checkpoint in ("", "default") else cfg.checkpoint)
+                if cfg.hri == "shared" and profile.robot is not None:
+                    yield from _shared_checkpoints(profile, name, cfg)
             elif isinstance(cfg, RetargetConfig):
                 from echo_model.retarget import checkpoint as rt_ckpt
 
@@ -208,6 +212,23 @@ def _checkpoints(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]
                     yield key, f"a checkpoint trained for {profile.robot.name} (it has {sorted(robots)})"
         except Exception as exc:  # CheckpointError or whatever torch raised for the file
             yield key, _one_line(exc)
+
+
+def _shared_checkpoints(profile: Profile, name: str, cfg: ForecastConfig) -> Iterable[tuple[str, str]]:
+    """``hri: shared``: the shared space has the robot, the shared-space ECHO fits its human side."""
+    from echo_model.retarget import shared_train
+    from echo_model.retarget.retargeter import Retargeter
+
+    try:
+        rt = Retargeter.load(None if cfg.space_checkpoint in ("", "default") else cfg.space_checkpoint,
+                             robot=profile.robot.name, robot_path=profile.robot.urdf)
+    except Exception as exc:
+        yield f"services.{name}.space_checkpoint", _one_line(exc)
+        return
+    try:
+        shared_train.load(None if cfg.shared_checkpoint in ("", "default") else cfg.shared_checkpoint, rt.model)
+    except Exception as exc:
+        yield f"services.{name}.shared_checkpoint", _one_line(exc)
 
 
 def _one_line(exc: BaseException) -> str:

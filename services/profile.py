@@ -225,6 +225,12 @@ class ForecastConfig(ServiceConfig):
     # auto: onnxruntime on cpu (1.1-1.2x faster here, bench/inference_bench.py), torch on a GPU
     runtime: Annotated[Str, AfterValidator(_one_of(("auto", "torch", "onnxruntime")))] = "auto"
     standby: Bool = False  # also run <name>_standby: a loaded worker that takes over when this one dies
+    # How the robot's JointTarget is made (services/hri_shared.py): ``retarget`` = a retarget
+    # service retargets the forecast of the person the robot stands in for; ``shared`` = this
+    # worker forecasts the robot itself as an agent of the shared-space ECHO (no retarget service).
+    hri: Annotated[Str, AfterValidator(_one_of(("retarget", "shared")))] = "retarget"
+    shared_checkpoint: Str = "default"  # hri: shared: the shared-space ECHO (`echo-hri hri train`)
+    space_checkpoint: Str = "default"  # hri: shared: its frozen shared space (`echo-hri retarget train`)
 
 
 @service_kind("retarget")
@@ -655,6 +661,7 @@ class _Validator:
             self.fail("robot", "a robot section (retarget/smooth/sim/ros2 services need one)")
         robot = profile.robot
         if robot is None:
+            self.hri_checks(profile, kinds)
             return
         if robot.scene is not None:
             match = [s for s in profile.scenes if s.id == robot.scene]
@@ -669,6 +676,29 @@ class _Validator:
                 self.fail("robot.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
             else:
                 robot.scene = match[0].id
+        self.hri_checks(profile, kinds)
+
+    def hri_checks(self, profile: Profile, kinds: set[str]) -> None:
+        """``hri: shared``: the worker publishes the robot's targets, so it owns the robot's
+        two-person scene and no retarget service publishes on the same key."""
+        robot = profile.robot
+        for name, cfg in profile.services.items():
+            if not isinstance(cfg, ForecastConfig) or cfg.hri != "shared":
+                continue
+            key = f"services.{name}.hri"
+            if robot is None or robot.scene is None:
+                self.fail(key, "a robot section (hri: shared forecasts the robot)")
+                continue
+            if "retarget" in kinds:
+                self.fail(key, "no retarget service in the profile (hri: shared publishes the robot's targets "
+                               "itself; two publishers would fight over one key)")
+            scenes, _ = _select(f"services.{name}.scenes", cfg.scenes, profile.scenes)
+            scene = next((s for s in scenes if s.id == robot.scene), None)
+            if scene is None:
+                self.fail(key, f"the robot's scene {robot.scene!r} among services.{name}.scenes")
+            elif len(scene.persons) != 2:
+                self.fail(key, f"a two-person robot scene (the robot and its human partner), {robot.scene!r} "
+                               f"has {scene.persons}")
 
 
 _SHARD = re.compile(r"^shard\s+(\d+)\s*/\s*(\d+)$")

@@ -35,8 +35,6 @@ def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
 
 def make_target(retargeter: Any, forecast: Any, robot: str, person: str) -> Any | None:
     """JointTarget for ``person`` of ``forecast`` (None when the person is not in it)."""
-    from protocol.messages import JointTarget
-
     if person not in forecast.persons:
         return None
     t0 = time.perf_counter()
@@ -45,11 +43,20 @@ def make_target(retargeter: Any, forecast: Any, robot: str, person: str) -> Any 
     ms = (time.perf_counter() - t0) * 1e3
     timings = dict(forecast.timings_ms)
     timings["retarget"] = ms
-    return JointTarget(robot=robot, scene=forecast.scene, person=person, joint_names=list(retargeter.joint_names),
-                       fps=forecast.fps, positions=np.asarray(res.positions, np.float32),
-                       start_time_ns=forecast.input_capture_time_ns + int(round(1e9 / forecast.fps)),
-                       input_capture_time_ns=forecast.input_capture_time_ns, clamped=int(res.clamped),
-                       timings_ms=timings)
+    return build_target(robot, forecast.scene, person, retargeter.joint_names, forecast.fps, res.positions,
+                        res.clamped, forecast.input_capture_time_ns, timings)
+
+
+def build_target(robot: str, scene: str, person: str, joint_names: Any, fps: float, positions: np.ndarray,
+                 clamped: int, input_capture_ns: int, timings_ms: dict[str, float]) -> Any:
+    """The JointTarget of a (H, J) horizon: frame k is the pose (k+1)/fps after the input's newest
+    frame (also used by the forecast service's ``hri: shared``)."""
+    from protocol.messages import JointTarget
+
+    return JointTarget(robot=robot, scene=scene, person=person, joint_names=list(joint_names), fps=fps,
+                       positions=np.asarray(positions, np.float32),
+                       start_time_ns=input_capture_ns + int(round(1e9 / fps)),
+                       input_capture_time_ns=input_capture_ns, clamped=int(clamped), timings_ms=timings_ms)
 
 
 def run(profile: Profile, name: str = "retarget", duration_s: float | None = None) -> None:

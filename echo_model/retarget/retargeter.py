@@ -94,6 +94,11 @@ class Retargeter:
             q, n = self._clamp(self.model.decode_robot(self.robot.name, z))
         return RetargetResult(q.cpu().numpy(), n)
 
+    def clamp(self, q: np.ndarray) -> RetargetResult:
+        """(N, J) joint angles (e.g. a robot decoder's forecast) → clamped into the URDF limits."""
+        out, n = self._clamp(torch.as_tensor(np.asarray(q, np.float32), device=self.device))
+        return RetargetResult(out.cpu().numpy(), n)
+
     # ------------------------------------------------------------------ latent access (HRI)
     def _clamp(self, q: torch.Tensor) -> tuple[torch.Tensor, int]:
         out = torch.minimum(torch.maximum(q, self._lower), self._upper)

@@ -1,0 +1,146 @@
+"""``hri: shared`` on a forecast worker: the robot is an agent of the forecast (issue 11).
+
+The shared-space ECHO (:class:`echo_model.retarget.shared_forecast.SharedForecaster`) sees the
+human partner through the human encoder and the robot through its robot encoder (its own past
+joint angles), and the robot's future comes out of its robot decoder, clamped into the URDF
+limits, as the same ``JointTarget`` the retarget service publishes; so no retarget service runs.
+
+The robot's past joint angles come, in this order, from its state stream (``JointState``), its
+command stream (``JointCommand``), or, before the robot reports anything, from the retargeted
+observed past of the person it stands in for (the ``hri eval`` setting). Where it stands (root,
+facing) is that person's observed place: the profile has no robot base pose.
+This module is zenoh-free; ``services.forecast`` wires it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from services.profile import ForecastConfig, Profile
+
+log = logging.getLogger("echo.forecast.hri")
+HISTORY_S = 3.0  # robot samples kept
+STALE_MS = 500.0  # a robot stream silent this long is not the robot's past any more
+
+
+class RobotHistory:
+    """Recent joint positions of one robot from one stream, in the robot model's joint order."""
+
+    def __init__(self, joint_names: tuple[str, ...]) -> None:
+        self.names = tuple(joint_names)
+        self.samples: deque[tuple[int, np.ndarray]] = deque()
+
+    def add(self, names: list[str], positions: np.ndarray, stamp_ns: int) -> str | None:
+        """Keep a sample; returns why it was dropped (or None)."""
+        index = {n: i for i, n in enumerate(names)}
+        missing = [n for n in self.names if n not in index]
+        if missing:
+            return "joints"
+        q = np.asarray(positions, np.float32)[[index[n] for n in self.names]]
+        if not np.isfinite(q).all():
+            return "nonfinite"
+        if self.samples and stamp_ns <= self.samples[-1][0]:
+            return "out_of_order"
+        self.samples.append((int(stamp_ns), q))
+        while self.samples and self.samples[0][0] < stamp_ns - HISTORY_S * 1e9:
+            self.samples.popleft()
+        return None
+
+    def at(self, times_ns: np.ndarray, now_ns: int) -> np.ndarray | None:
+        """(T, J): per time the newest sample at or before it (the oldest one before that);
+        None when the stream is silent (newest sample older than ``STALE_MS`` before ``now_ns``)."""
+        if not self.samples or self.samples[-1][0] < now_ns - STALE_MS * 1e6:
+            return None
+        stamps = np.array([s for s, _ in self.samples], np.int64)
+        q = np.stack([p for _, p in self.samples])
+        idx = np.clip(np.searchsorted(stamps, times_ns, side="right") - 1, 0, len(stamps) - 1)
+        return q[idx]
+
+
+class SharedRobotForecaster:
+    """The robot's JointTarget of one scene's forecast job, from the shared-space ECHO."""
+
+    def __init__(self, shared: Any, retargeter: Any, robot: str, person: str, human: str, fps: float) -> None:
+        self.shared = shared
+        self.retargeter = retargeter
+        self.robot, self.person, self.human, self.fps = robot, person, human, fps
+        self.observe = shared.config.observe
+        self.state = RobotHistory(retargeter.joint_names)
+        self.command = RobotHistory(retargeter.joint_names)
+
+    @classmethod
+    def load(cls, cfg: ForecastConfig, profile: Profile, fps: float) -> "SharedRobotForecaster":
+        from echo_model.retarget import shared_train
+        from echo_model.retarget.retargeter import Retargeter
+
+        robot = profile.robot
+        if robot is None:
+            raise ValueError(f"{profile.path}: robot: hri: shared needs a robot section")
+        space = None if cfg.space_checkpoint in ("", "default") else cfg.space_checkpoint
+        retargeter = Retargeter.load(space, robot=robot.name, robot_path=robot.urdf)
+        shared, _ = shared_train.load(None if cfg.shared_checkpoint in ("", "default") else cfg.shared_checkpoint,
+                                      retargeter.model)
+        scene = profile.scene(robot.scene)
+        human = next(p for p in scene.persons if p != robot.stands_in_for)
+        out = cls(shared, retargeter, robot.name, robot.stands_in_for, human, fps)
+        out.warm_up()
+        return out
+
+    def warm_up(self) -> None:
+        """One forward pass now, so the first live target does not pay torch's first-call cost."""
+        import torch
+
+        from protocol.layouts import J
+
+        t, j = self.observe, len(self.retargeter.joint_names)
+        pose = np.zeros((t, 22, 3), np.float32)  # a stick figure: left is +x, so it has a facing
+        for side, x in (("l", 0.15), ("r", -0.15)):
+            pose[:, J[f"{side}_hip"], 0] = pose[:, J[f"{side}_shoulder"], 0] = x
+            pose[:, J[f"{side}_shoulder"], 1] = 0.5
+        self.retargeter.retarget(pose)  # the fallback robot past's path
+        with torch.inference_mode():
+            self.shared.forecast_with_robot(torch.as_tensor(pose[None]), self.robot, torch.zeros(1, t, j),
+                                            torch.zeros(1, t, 3), torch.ones(1, t, 2))
+
+    def robot_past(self, person_obs: np.ndarray, times_ns: np.ndarray, now_ns: int) -> tuple[np.ndarray, str]:
+        """(T, J) past joint angles and where they came from (state | command | retargeted)."""
+        for source, hist in (("state", self.state), ("command", self.command)):
+            q = hist.at(times_ns, now_ns)
+            if q is not None:
+                return q, source
+        return self.retargeter.retarget(person_obs).positions, "retargeted"
+
+    def target(self, scene: str, persons: list[str], obs: np.ndarray, input_capture_ns: int,
+               timings_ms: dict[str, float], now_ns: int | None = None) -> tuple[Any | None, str]:
+        """(JointTarget or None, robot past source or why none): ``obs`` (P, To, 22, 3) of the job."""
+        import torch
+
+        from echo_model.retarget.shared_forecast import facing
+        from services.retarget import build_target
+
+        if self.human not in persons or self.person not in persons:
+            return None, "person_absent"  # the robot's place is its person's observed place
+        if obs.shape[1] < self.observe:
+            return None, "short_window"
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        t0 = time.perf_counter()
+        human = obs[persons.index(self.human), -self.observe:]
+        place = obs[persons.index(self.person), -self.observe:]
+        times = input_capture_ns - np.round((self.observe - 1 - np.arange(self.observe)) * 1e9 / self.fps).astype(np.int64)
+        q_past, source = self.robot_past(place, times, now_ns)
+        with torch.inference_mode():
+            h = torch.as_tensor(human[None], dtype=torch.float32)
+            p = torch.as_tensor(place[None], dtype=torch.float32)
+            fwd, _ = facing(p)
+            _, q = self.shared.forecast_with_robot(h, self.robot, torch.as_tensor(q_past[None], dtype=torch.float32),
+                                                   p[:, :, 0], fwd)
+        res = self.retargeter.clamp(q[0].numpy())
+        timings = dict(timings_ms)
+        timings["hri"] = (time.perf_counter() - t0) * 1e3
+        return build_target(self.robot, scene, self.person, self.retargeter.joint_names, self.fps, res.positions,
+                            res.clamped, input_capture_ns, timings), source

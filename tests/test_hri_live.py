@@ -1,0 +1,95 @@
+"""``hri: shared`` live (issue 11): the forecast worker publishes the robot's JointTarget itself.
+
+Real processes on real zenoh (loopback, own port and namespace): router + ingest +
+forecast (hri: shared, shipped shared-space weights) + smooth + sim, and no retarget service.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+
+from helpers import Probe, ServiceProcess, profile_dict, wait_until, write_profile
+from protocol import keys
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_shared_profile_publishes_robot_targets_without_a_retarget_service(tmp_path, namespace, zenoh_port,
+                                                                           tiny_checkpoints):
+    from echo_model.robots.registry import get_robot
+
+    echo, _ = tiny_checkpoints
+    services = {"router": {}, "ingest": {"source": "synthetic?n=3&seed=1&duration=3"},
+                "forecast": {"checkpoint": str(echo), "hri": "shared"},
+                "smooth": {"rate_hz": 100, "stale_after_ms": 300}, "sim": {"rate_hz": 100}}
+    profile = write_profile(tmp_path, namespace, zenoh_port, services, name="p.yaml")
+    launcher = ServiceProcess(["launch", str(profile), "--duration", "60"], tmp_path / "launch.log")
+    probe = Probe(f"tcp/127.0.0.1:{zenoh_port}")
+    robot = get_robot("tiago_dual")
+    try:
+        tg = probe.collect(keys.robot_target(namespace, "tiago_dual"))
+        cmd = probe.collect(keys.robot_command(namespace, "tiago_dual"))
+        stats = probe.collect(keys.stats(namespace, "forecast"))
+        # The robot's past comes from its simulated state once the sim reports it.
+        wait_until(lambda: (len(tg) >= 10 and len(cmd) >= 50
+                            and any(m.counters.get("hri.robot_past.state", 0) > 0 for _, m, _ in stats))
+                   or not launcher.alive(), 90, what="targets from the robot's state, and commands")
+        assert launcher.alive(), launcher.log()
+        for _, t, _ in list(tg):
+            assert t.robot == "tiago_dual" and t.person == "p1" and t.scene == "s0"
+            assert t.joint_names == list(robot.joint_names)
+            assert t.positions.shape == (45, robot.num_joints) and np.isfinite(t.positions).all()
+            assert (t.positions >= robot.lower - 1e-6).all() and (t.positions <= robot.upper + 1e-6).all()
+            assert t.start_time_ns == t.input_capture_time_ns + 33_333_333
+            assert "hri" in t.timings_ms and "inference" in t.timings_ms and "retarget" not in t.timings_ms
+        _, c, _ = cmd[-1]
+        assert c.joint_names == list(robot.joint_names) and np.isfinite(c.positions).all()
+        assert c.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in tg}
+        alive = {k.rsplit("/", 1)[-1] for k in probe.alive_tokens(keys.all_health(namespace))}
+        assert alive >= {"router", "ingest", "forecast", "smooth", "sim"} and "retarget" not in alive
+        launcher.signal(signal.SIGTERM)
+        assert launcher.proc.wait(30) == 0, launcher.log()
+        assert "hri: shared: forecasting robot tiago_dual as p1 of scene s0 (partner p0)" in launcher.log()
+    finally:
+        probe.close()
+        launcher.stop()
+
+
+@pytest.mark.parametrize("forecast, extra, expected", [
+    ({"hri": "both"}, {}, "services.forecast.hri: one of ['retarget', 'shared'], got 'both'"),
+    ({"hri": "shared"}, {"retarget": {}}, "services.forecast.hri: no retarget service in the profile"),
+    ({"hri": "shared", "scenes": ["s1"]}, {}, "services.forecast.hri: the robot's scene 's0' among"),
+])
+def test_bad_hri_settings_are_profile_errors(forecast, extra, expected):
+    from services.profile import ProfileError, profile_from_dict
+
+    raw = profile_dict("t0", 7447, {"forecast": forecast, **extra},
+                       scenes=[{"id": "s0", "persons": ["p0", "p1"]}, {"id": "s1", "persons": ["p0", "p1"]}])
+    with pytest.raises(ProfileError) as err:
+        profile_from_dict(raw)
+    assert expected in str(err.value)
+
+
+def test_shared_needs_a_robot_and_default_is_retarget():
+    from services.profile import ProfileError, profile_from_dict
+
+    raw = profile_dict("t0", 7447, {"forecast": {"hri": "shared"}})
+    del raw["robot"]
+    with pytest.raises(ProfileError, match="services.forecast.hri: a robot section"):
+        profile_from_dict(raw)
+    assert profile_from_dict(profile_dict("t0", 7447, {"forecast": {}})).services["forecast"].hri == "retarget"
+
+
+def test_preflight_names_a_missing_shared_checkpoint(tmp_path):
+    from services.preflight import PreflightError, preflight
+    from services.profile import profile_from_dict
+
+    missing = tmp_path / "nope.pt"
+    profile = profile_from_dict(profile_dict("t0", 7447, {"forecast": {"hri": "shared",
+                                                                       "shared_checkpoint": str(missing)}}))
+    with pytest.raises(PreflightError) as err:
+        preflight(profile, ["forecast"])
+    assert f"services.forecast.shared_checkpoint: shared forecast checkpoint {missing}: no such file" in str(err.value)
