@@ -37,11 +37,14 @@ class RobotHistory:
 
     def add(self, names: list[str], positions: np.ndarray, stamp_ns: int) -> str | None:
         """Keep a sample; returns why it was dropped (or None)."""
+        positions = np.asarray(positions, np.float32)
+        if positions.shape != (len(names),):
+            return "shape"
         index = {n: i for i, n in enumerate(names)}
         missing = [n for n in self.names if n not in index]
         if missing:
             return "joints"
-        q = np.asarray(positions, np.float32)[[index[n] for n in self.names]]
+        q = positions[[index[n] for n in self.names]]
         if not np.isfinite(q).all():
             return "nonfinite"
         if self.samples and stamp_ns <= self.samples[-1][0]:

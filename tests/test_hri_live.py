@@ -93,3 +93,43 @@ def test_preflight_names_a_missing_shared_checkpoint(tmp_path):
     with pytest.raises(PreflightError) as err:
         preflight(profile, ["forecast"])
     assert f"services.forecast.shared_checkpoint: shared forecast checkpoint {missing}: no such file" in str(err.value)
+
+
+def test_robot_past_prefers_state_then_command_then_retargeted_person():
+    """Zenoh-free: the robot's past joint angles at the window's frame times, by name, by source."""
+    import time
+
+    from echo_model.data.synthetic import generate
+    from services.hri_shared import STALE_MS, SharedRobotForecaster
+    from services.profile import profile_from_dict
+
+    profile = profile_from_dict(profile_dict("t0", 7447, {"forecast": {"hri": "shared"}}))
+    hri = SharedRobotForecaster.load(profile.services["forecast"], profile, 30.0)
+    names = list(hri.retargeter.joint_names)
+    lo, hi = hri.retargeter.lower, hri.retargeter.upper
+    obs = generate(1, seed=1, duration=1.0)[0].joints[:, :hri.observe]
+    now = time.time_ns()
+    times = now - np.arange(hri.observe)[::-1] * 33_333_333
+
+    q, source = hri.robot_past(obs[1], times, now)
+    assert source == "retargeted" and q.shape == (hri.observe, len(names))
+    mid = ((lo + hi) / 2).astype(np.float32)
+    assert hri.command.add(names, mid, now - 10**9) is None  # one old command: before every frame
+    assert hri.robot_past(obs[1], times, now)[1] == "retargeted"  # silent longer than STALE_MS
+    assert hri.command.add(names, mid, now) is None
+    q, source = hri.robot_past(obs[1], times, now)
+    assert source == "command" and np.allclose(q[-1], mid)
+    # state in another joint order, with an extra joint: mapped by name into the robot's order
+    shuffled = names[::-1] + ["gripper_extra"]
+    values = np.concatenate([lo[::-1], [9.0]]).astype(np.float32)
+    assert hri.state.add(shuffled, values, now - 200_000_000) is None
+    assert hri.state.add(shuffled, values[:-2], now) == "shape"
+    assert hri.state.add(shuffled[1:], values[1:], now) == "joints"
+    assert hri.state.add(shuffled, np.full(len(shuffled), np.nan, np.float32), now) == "nonfinite"
+    q, source = hri.robot_past(obs[1], times, now)
+    assert source == "state" and np.allclose(q[-1], lo.astype(np.float32))
+    assert hri.robot_past(obs[1], times, now + int(STALE_MS * 1e6) + 300_000_000)[1] == "retargeted"
+    target, source = hri.target("s0", ["p0", "p1"], obs, now, {"inference": 1.0}, now_ns=now)
+    assert source == "state" and target.joint_names == names and target.positions.shape == (45, len(names))
+    assert ((target.positions >= lo - 1e-6) & (target.positions <= hi + 1e-6)).all()
+    assert hri.target("s0", ["p0"], obs[:1], now, {})[0] is None  # the robot's place is p1's: absent, none
