@@ -210,6 +210,18 @@ def test_full_disk_recorder_exits_and_launcher_rolls_to_a_new_file(tmp_path: Pat
         wait_until(lambda: [f for f in small_tmpfs.glob("*.mcap") if f.stat().st_size > 0], 30, what="a new file")
         wait_until(lambda: health.count(("recorder", True)) >= 2, 30, what="recorder healthy again")
         assert launcher.failure is None
+        # The stream goes on: keep publishing until the new file has grown by a written chunk.
+        new_file = max((f for f in small_tmpfs.glob("*.mcap") if f.stat().st_size > 0), key=lambda f: f.stat().st_mtime)
+        size_healthy = new_file.stat().st_size
+
+        def publish_and_check() -> bool:
+            nonlocal k
+            big.seq, big.capture_time_ns = k, time.time_ns()
+            probe.put(keys.skeleton(namespace, "s1", "p0"), big)
+            k += 1
+            return new_file.stat().st_size > size_healthy
+
+        wait_until(publish_and_check, 30, what="skeletons recorded into the new file")
     finally:
         probe.close()
         launcher.stop()
