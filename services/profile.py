@@ -36,7 +36,7 @@ import re
 from dataclasses import dataclass as plain_dataclass
 from dataclasses import field
 from pathlib import Path
-from typing import Annotated, Any, Callable, Iterable
+from typing import Annotated, Any, Callable, Iterable, TypeVar
 
 import yaml
 from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError
@@ -194,6 +194,9 @@ class ServiceConfig:
     host: Str | None = None
 
 
+ServiceConfigT = TypeVar("ServiceConfigT", bound=ServiceConfig)
+
+
 @service_kind("router")
 @dataclass(config=SECTION)
 class RouterConfig(ServiceConfig):
@@ -320,6 +323,16 @@ class Profile:
         if name not in self.services:
             raise ProfileError(self.path, f"services.{name}", f"a service entry (profile has {sorted(self.services)})")
         return self.services[name]
+
+    def robot_service(self, name: str, kind: type[ServiceConfigT]) -> tuple[ServiceConfigT, RobotSection]:
+        """The entry ``name`` as a ``kind`` config of a service that drives the profile's robot, and the robot."""
+        cfg = self.service(name)
+        if not isinstance(cfg, kind):
+            raise ProfileError(self.path, f"services.{name}", f"a {kind.__name__.removesuffix('Config').lower()} "
+                               f"service (this entry is kind {cfg.kind!r})")
+        if self.robot is None:
+            raise ProfileError(self.path, "robot", f"a robot section (the {cfg.kind} service needs one)")
+        return cfg, self.robot
 
     def scene_ids(self) -> list[str]:
         return [s.id for s in self.scenes]

@@ -65,13 +65,8 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
     from protocol import keys
     from services.runtime import Service
 
-    cfg = profile.service(name)
-    if not isinstance(cfg, RetargetConfig):
-        raise ValueError(f"{profile.path}: services.{name}: not a retarget service (kind {cfg.kind})")
-    if profile.robot is None:
-        raise ValueError(f"{profile.path}: robot: the retarget service needs a robot section")
+    cfg, robot = profile.robot_service(name, RetargetConfig)
     torch.set_num_threads(1)
-    robot = profile.robot
     retargeter = load_retargeter(cfg, profile)  # before the session: a bad checkpoint fails fast
     svc = Service(name, profile)
     svc.start()

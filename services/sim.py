@@ -33,12 +33,8 @@ def build_sim(profile: Profile, name: str = "sim") -> Any:
     from echo_model.robots.mujoco_model import SimModelError, SimOptions, SimRobot
     from echo_model.robots.registry import get_robot
 
-    cfg = profile.service(name)
-    if not isinstance(cfg, SimConfig):
-        raise ProfileError(profile.path, f"services.{name}", f"a sim service (this entry is kind {cfg.kind!r})")
-    if profile.robot is None:
-        raise ProfileError(profile.path, "robot", "a robot section (the sim service needs one)")
-    robot = get_robot(profile.robot.name, profile.robot.urdf)
+    cfg, section = profile.robot_service(name, SimConfig)
+    robot = get_robot(section.name, section.urdf)
     period = 1.0 / cfg.rate_hz
     substeps = max(1, int(np.ceil(period / (cfg.timestep_ms / 1e3) - 1e-9)))
     try:

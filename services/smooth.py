@@ -77,12 +77,8 @@ def build_smoother(profile: Profile, name: str = "smooth") -> Any:
     from echo_model.robots.registry import get_robot
     from echo_model.robots.smoothing import JointLimits, JointSmoother, LimitsError, SmootherConfig
 
-    cfg = profile.service(name)
-    if not isinstance(cfg, SmoothConfig):
-        raise ProfileError(profile.path, f"services.{name}", f"a smooth service (this entry is kind {cfg.kind!r})")
-    if profile.robot is None:
-        raise ProfileError(profile.path, "robot", "a robot section (the smooth service needs one)")
-    robot = get_robot(profile.robot.name, profile.robot.urdf)
+    cfg, section = profile.robot_service(name, SmoothConfig)
+    robot = get_robot(section.name, section.urdf)
     options = dict(cfg.limits)
     margin = options.pop("position_margin", None)
     key = f"services.{name}"

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from services.profile import Profile, ProfileError, Ros2Config
+from services.profile import Profile, Ros2Config
 
 log = logging.getLogger("echo.ros2")
 
@@ -146,12 +146,8 @@ def run(profile: Profile, name: str = "ros2", duration_s: float | None = None) -
     from services.sim import command_positions
     from services.smooth import TargetMailbox
 
-    cfg = profile.service(name)
-    if not isinstance(cfg, Ros2Config):
-        raise ProfileError(profile.path, f"services.{name}", f"a ros2 service (this entry is kind {cfg.kind!r})")
-    if profile.robot is None:
-        raise ProfileError(profile.path, "robot", "a robot section (the ros2 bridge needs one)")
-    robot = profile.robot.name
+    cfg, section = profile.robot_service(name, Ros2Config)
+    robot = section.name
     rc = default_registry().config(robot)
     groups = rc.joint_groups()
     joint_names = list(rc.joints)
