@@ -116,7 +116,9 @@ def test_smooth_service_tracks_targets_stops_when_stale_and_counts(tmp_path, nam
                                            start_time_ns=cap, input_capture_time_ns=cap)))
             time.sleep(1 / 30)
         n_tracking = len(commands)
-        time.sleep(STALE_MS / 1e3 + 1.5)  # silence: stale → controlled stop → hold
+        # silence: stale → controlled stop → hold (wait for a second of held commands, not a fixed time)
+        wait_until(lambda: sum(1 for _, m, _ in commands[n_tracking:] if m.stopping and not m.velocities.any())
+                   >= RATE_HZ, 30, what="a second of held commands after the targets stopped")
         wait_until(lambda: _stats(stats, "smooth").get("stale_stops", 0) >= 1, 5, what="stale stop in stats")
         got = list(commands)
     finally:
@@ -157,5 +159,8 @@ def test_smooth_service_tracks_targets_stops_when_stale_and_counts(tmp_path, nam
     counters = _stats(stats, "smooth")  # the last stats before it stopped
     assert counters.get("cycles", 0) > 0 and counters.get("targets_accepted", 0) >= 30
     assert counters.get("target_rejected.joint_names") == 1 and "not usable by the smoother (joint_names)" in log
-    assert counters.get("stale_stops") == 1
+    # One stale stop when the targets ended, plus one per gap in our own 30 Hz stream longer than the
+    # stale window (a loaded test machine can pause this process); gaps near the window may go either way.
+    gaps = np.diff(captures) / 1e6
+    assert 1 + int((gaps > 1.2 * STALE_MS).sum()) <= counters.get("stale_stops", 0) <= 1 + int((gaps > 0.8 * STALE_MS).sum())
     assert "control loop ended" in log
