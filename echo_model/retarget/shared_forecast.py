@@ -16,12 +16,12 @@ before the frozen encoders), with its residual to the last observed token.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import EchoConfig, EchoModel, from_frame, person_frame, to_frame
+from echo_model.model import EchoConfig, EchoModel, WindowConfig, from_frame, person_frame, to_frame
 from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.semantics import canonical_joints
 from protocol.layouts import J
@@ -31,7 +31,7 @@ _L_HIP, _R_HIP, _L_SH, _R_SH, _PELVIS = J["l_hip"], J["r_hip"], J["l_shoulder"],
 
 
 @dataclass(frozen=True)
-class SharedForecastConfig:
+class SharedForecastConfig(WindowConfig):
     observe: int = 15
     horizon: int = 45
     d_model: int = 96
@@ -40,9 +40,6 @@ class SharedForecastConfig:
     n_temporal_mlp: int = 2
     n_refine: int = 2
     dropout: float = 0.1
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:

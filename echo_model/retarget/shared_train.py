@@ -193,7 +193,7 @@ def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster,
     if blob["human_fingerprint"] != human_fingerprint(space):
         raise CheckpointError(f"shared forecast checkpoint {path}: trained on another shared space's human side "
                               f"({blob['human_fingerprint']} vs {human_fingerprint(space)})")
-    model = SharedForecaster(space, SharedForecastConfig(**blob["config"]))
+    model = SharedForecaster(space, SharedForecastConfig.from_dict(blob["config"]))
     built = model.echo.config.to_dict()
     changed = {k: (v, built.get(k)) for k, v in blob.get("echo_config", {}).items() if built.get(k) != v}
     if changed:  # the ECHO trunk's code moved on (e.g. new default switches): say so rather than mis-load
