@@ -141,4 +141,4 @@ def test_cli_eval_sbu_with_shipped_weights(tmp_path):
         assert echo["JPE"][2] <= RATIO_1S[intent] * zv["JPE"][2], (intent, echo, zv)
 
 
-RATIO_1S = {"label": 0.74, "none": 0.80}  # measured on test 0.725 / 0.760 (docs/model.md); the 0.72 for label is not met
+RATIO_1S = {"label": 0.74, "none": 0.80}  # measured on test 0.732 / 0.770 (docs/model.md); the 0.72 for label is not met

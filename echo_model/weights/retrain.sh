@@ -4,20 +4,25 @@
 #
 #   bash echo_model/weights/retrain.sh [OUT_DIR]      # run from the repository root; needs ../shared
 #
-# ECHO here = the previous ECHO network (the v3 lineage of docs/model.md, kept verbatim in git as
-# PREV_ECHO below) + a per-person siMLPe path taken from the siMLPe run after epoch 31, blended by a
+# ECHO here = an ECHO network trained by the v3 recipe of docs/model.md (step 0) + a per-person siMLPe path taken from the siMLPe run after epoch 31, blended by a
 # learned per-frame/per-joint gate (path_gate) fitted on the training split. The siMLPe baseline is
 # the same siMLPe run continued to 82 epochs (80.3 min), so it gets more CPU time than ECHO's whole lineage.
 set -euo pipefail
 OUT=${1:-/tmp/echo_retrain}
 mkdir -p "$OUT"
-PREV_ECHO_COMMIT=30fb5b8   # the echo_default.pt of the v3 lineage (27.9 min of CPU training)
 DATA='sbu?split=train;synthetic?n=12&seed=11&duration=6'
 AUG=(--speed 0.2 --root-shift 0.03 --text-dropout 0.3 --half --threads 1)
 SIM=(--model simlpe --data "$DATA" --val 'sbu?split=val' --out "$OUT/simlpe.pt" --warmup 3 --decay 0.955 --lr 3e-4
      --ema 0.995 "${AUG[@]}" --keep-state)
 
-git show "$PREV_ECHO_COMMIT:echo_model/weights/echo_default.pt" > "$OUT/echo_v3.pt"
+# 0. The ECHO network (the v3 recipe of docs/model.md; the shipped one ran these with --threads 2).
+echo-hri train --data 'synthetic?n=60&seed=0' --out "$OUT/pre.pt" --epochs 3 --warmup 1 --stride 6 --set use_dct=true --threads 1
+echo-hri train --data 'sbu?split=train' --out "$OUT/ft.pt" --epochs 25 --init "$OUT/pre.pt" --warmup 2 --val 'sbu?split=val' \
+    --set use_dct=true --half --threads 1 --max-minutes 8
+echo-hri train --data 'sbu?split=train;synthetic?n=30&seed=11&duration=6' --out "$OUT/mix.pt" --epochs 8 --init "$OUT/ft.pt" \
+    --lr 0.0005 --decay 0.9 --warmup 1 --val 'sbu?split=val' --set use_dct=true --half --threads 1 --max-minutes 6
+echo-hri train --data 'sbu?split=train' --out "$OUT/echo_v3.pt" --epochs 5 --init "$OUT/mix.pt" --lr 0.0001 --decay 0.8 \
+    --warmup 0 --val 'sbu?split=val' --set use_dct=true --half --threads 1 --max-minutes 2
 # 1. siMLPe, 31 epochs (state kept so it can continue): this is ECHO's per-person path.
 echo-hri train "${SIM[@]}" --epochs 31
 cp "$OUT/simlpe.pt" "$OUT/simlpe_ep31.pt"
