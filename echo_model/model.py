@@ -80,6 +80,21 @@ class EchoConfig(WindowConfig):
     # last pose) and the output is blended with the path's forecast by a learned weight per
     # future frame and joint: pred = base + sigmoid(gate) * (echo - base).
     path_gate: bool = False
+    # Per-person linear path (not in the paper): each person's future in its own frame is a fixed
+    # linear filter of its observed motion, ``last + A @ (obs - last)``, A (horizon, observe) shared
+    # by every joint and axis and fitted in closed form (``train.fit_linear_path``). Strong at short
+    # horizons and nearly free; with ``path_gate`` it is blended with the transformer like siMLPe's.
+    linear_path: bool = False
+    # Frames (or DCT coefficients) per token: the transformer sees window / patch tokens, each
+    # encoding ``patch`` consecutive poses (a lossless regrouping that cuts the attention cost).
+    patch: int = 1
+
+    def __post_init__(self) -> None:
+        if self.patch < 1 or self.window % self.patch or (not self.use_dct and self.observe % self.patch):
+            raise ValueError(f"patch={self.patch} must divide the window ({self.window} frames)"
+                             + ("" if self.use_dct else f" and observe ({self.observe})"))
+        if self.simlpe_path and self.linear_path:
+            raise ValueError("simlpe_path and linear_path are exclusive: ECHO carries one per-person path")
 
 
 
@@ -208,6 +223,23 @@ class TemporalMLP(nn.Module):
         return x + self.norm(self.fc(x.transpose(1, 2)).transpose(1, 2))
 
 
+class LinearPath(nn.Module):
+    """(N, To, J, 3) poses in a person's own frame -> (N, H, J, 3): ``last + A @ (obs - last)``.
+
+    One (H, To) matrix for every joint and axis: a learned extrapolation filter, zero (= zero
+    velocity) until fitted. It is fitted in closed form, not by gradient steps, so ``A`` is a buffer.
+    """
+
+    def __init__(self, observe: int, horizon: int) -> None:
+        super().__init__()
+        self.observe, self.horizon = observe, horizon
+        self.register_buffer("A", torch.zeros(horizon, observe))
+
+    def forward(self, x: Tensor) -> Tensor:
+        last = x[:, -1:]
+        return last + torch.einsum("ht,ntjc->nhjc", self.A, x - last)
+
+
 class CrossBlock(nn.Module):
     """Pre-norm cross-attention + feed-forward: queries attend to the other person's tokens."""
 
@@ -245,9 +277,12 @@ class EchoModel(nn.Module):
         super().__init__()
         c = self.config = config
         d = c.d_model
-        self.encoder = encoder if encoder is not None else PoseEncoder(c.num_joints, d)
-        self.decoder = decoder if decoder is not None else PoseDecoder(c.num_joints, d, zero_init=c.residual_last_pose)
-        self.register_buffer("time_emb", sinusoidal_embedding(c.window, d), persistent=False)
+        if c.patch > 1 and (encoder is not None or decoder is not None):
+            raise ValueError("patch > 1 needs ECHO's own pose encoder/decoder (a token holds several poses)")
+        self.tokens = c.window // c.patch
+        self.encoder = encoder if encoder is not None else PoseEncoder(c.num_joints * c.patch, d)
+        self.decoder = decoder if decoder is not None else PoseDecoder(c.num_joints * c.patch, d, zero_init=c.residual_last_pose)
+        self.register_buffer("time_emb", sinusoidal_embedding(self.tokens, d), persistent=False)
         self.person_emb = nn.Parameter(torch.zeros(2, d))
         if c.use_text:
             self.text_proj = nn.Linear(c.text_dim, d)
@@ -261,7 +296,7 @@ class EchoModel(nn.Module):
         )
         self.self_attn = nn.TransformerEncoder(layer, c.n_self_layers, enable_nested_tensor=False)
         self.temporal = (
-            nn.ModuleList(TemporalMLP(c.window, d) for _ in range(c.n_temporal_mlp)) if c.use_temporal_mlp else None
+            nn.ModuleList(TemporalMLP(self.tokens, d) for _ in range(c.n_temporal_mlp)) if c.use_temporal_mlp else None
         )
         self.refine_0 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
         self.refine_1 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
@@ -270,8 +305,10 @@ class EchoModel(nn.Module):
             from echo_model.simlpe import SiMLPeCore
 
             self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
-            if c.path_gate:
-                self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
+        if c.linear_path:
+            self.linear = LinearPath(c.observe, c.horizon)
+        if (c.simlpe_path or c.linear_path) and c.path_gate:
+            self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
 
     def forward(
         self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None, need_ind: bool = True
@@ -290,10 +327,11 @@ class EchoModel(nn.Module):
             x = obs
         last = x[:, :, -1:]  # (B, P, 1, J, 3)
         base = None
-        if c.simlpe_path:
+        if c.simlpe_path or c.linear_path:
             from echo_model.simlpe import residual_forecast
 
-            base = residual_forecast(self.simlpe, obs)  # (B, P, H, J, 3) world, each person alone
+            path = self.simlpe if c.simlpe_path else self.linear
+            base = residual_forecast(path, obs)  # (B, P, H, J, 3) world, each person alone
             if c.person_frame:
                 base = to_frame(base, origin, rot)
             ref = base if not c.path_gate else last.expand(-1, -1, c.horizon, -1, -1)
@@ -309,8 +347,10 @@ class EchoModel(nn.Module):
             extra = extra + self.root_emb(root)
         if c.use_dct:
             padded = torch.einsum("kt,bptjc->bpkjc", self.dct, padded)
-        tokens = self.encoder(padded) + self.time_emb + extra  # (B, P, T, D)
-        tokens = tokens.reshape(b * p, c.window, -1)
+        if c.patch > 1:  # (B, P, T, J, 3) -> (B, P, T / patch, patch * J, 3)
+            padded = padded.unflatten(2, (self.tokens, c.patch)).flatten(3, 4)
+        tokens = self.encoder(padded) + self.time_emb + extra  # (B, P, T / patch, D)
+        tokens = tokens.reshape(b * p, self.tokens, -1)
         if c.use_text:
             tokens = torch.cat([self._text_token(b, p, text_emb, has_text, tokens), tokens], dim=1)
         h = self.self_attn(tokens)
@@ -319,7 +359,7 @@ class EchoModel(nn.Module):
         if self.temporal is not None:
             for block in self.temporal:
                 h = block(h)
-        h = h.reshape(b, p, c.window, -1)
+        h = h.reshape(b, p, self.tokens, -1)
         ind = self._decode(h, ref) if (need_ind or p == 1) else None
         if p == 1:
             pred = ind
@@ -358,14 +398,20 @@ class EchoModel(nn.Module):
 
     def _decode(self, h: Tensor, ref: Tensor) -> Tensor:
         """Decoded poses plus ``ref`` (B, P, H, J, 3): the last pose repeated, or the siMLPe path's forecast."""
-        if self.config.use_dct:  # every coefficient shapes every frame: decode all, then IDCT
-            out = self.decoder(self.out_norm(h))  # (B, P, T, J, 3)
-            out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)[:, :, self.config.observe:]
-        else:  # the decoder is per frame: decode only the future frames
-            out = self.decoder(self.out_norm(h[:, :, self.config.observe:]))
-        if self.config.residual_last_pose:
+        c = self.config
+        if c.use_dct:  # every coefficient shapes every frame: decode all, then IDCT
+            out = self._unpatch(self.decoder(self.out_norm(h)))  # (B, P, T, J, 3)
+            out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)[:, :, c.observe:]
+        else:  # the decoder is per token: decode only the future ones
+            out = self._unpatch(self.decoder(self.out_norm(h[:, :, c.observe // c.patch:])))
+        if c.residual_last_pose:
             out = out + ref
         return out
+
+
+    def _unpatch(self, x: Tensor) -> Tensor:
+        """(B, P, n, patch * J, 3) decoded tokens -> (B, P, n * patch, J, 3) poses."""
+        return x.unflatten(3, (self.config.patch, self.config.num_joints)).flatten(2, 3)
 
 
 def count_parameters(model: nn.Module) -> int:
