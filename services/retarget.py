@@ -26,11 +26,13 @@ STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robo
 
 
 def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
+    """The profile's retargeter on ONNX Runtime (3x faster than torch here, bench/retarget_bench.py;
+    it stays on torch, with a warning, if the two disagree)."""
     from echo_model.retarget import Retargeter
 
     robot = profile.robot
     checkpoint = None if cfg.checkpoint in ("", "default") else cfg.checkpoint
-    return Retargeter.load(checkpoint, robot=robot.name, robot_path=robot.urdf)
+    return Retargeter.load(checkpoint, robot=robot.name, robot_path=robot.urdf, runtime="onnxruntime")
 
 
 def make_target(retargeter: Any, forecast: Any, robot: str, person: str) -> Any | None:

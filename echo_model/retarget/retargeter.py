@@ -1,8 +1,17 @@
-"""Runtime retargeting: world-frame human poses → robot joint positions inside the limits."""
+"""Runtime retargeting: world-frame human poses → robot joint positions inside the limits.
+
+Two runtimes give the same joint angles (to :data:`RUNTIME_TOLERANCE_RAD`): ``torch`` (the
+reference: the model's own modules) and ``onnxruntime`` (the services' choice, ~3x faster on one
+CPU thread): there the rot6d features are computed in numpy (:func:`rot6d_features`: most of the
+torch path's time is the per-op cost of many small tensors) and the two MLPs with their
+normalisation run as one ONNX Runtime graph.
+"""
 
 from __future__ import annotations
 
+import io
 import logging
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,11 +20,16 @@ import torch
 
 from echo_model.retarget import checkpoint as ckpt
 from echo_model.retarget.model import SharedSpace
+from echo_model.retarget.rotations import _LEVELS, BONE_PARENT, REST_DIRECTIONS, rot6d_to_pose
 from echo_model.retarget.semantics import canonical_joints, to_body_frame
 from echo_model.robots.registry import get_robot
 from echo_model.robots.urdf import RobotModel
+from protocol.layouts import INTERGEN22_BONES
 
 log = logging.getLogger("echo_model.retarget.retargeter")
+
+RUNTIMES = ("torch", "onnxruntime")
+RUNTIME_TOLERANCE_RAD = 1e-5  # onnxruntime vs torch, per joint angle (rad, or m for prismatic joints)
 
 
 @dataclass
@@ -33,10 +47,139 @@ def _inside_float32(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, n
     return lo, hi
 
 
-class Retargeter:
-    """Human encoder + one robot's decoder of a trained shared space, plus limit clamping."""
+# ---------------------------------------------------------------------- numpy rot6d features
+# Layout: components first, batch last ((3, bones, N) vectors, (3, 3, bones, N) matrices), so a
+# 3x3 product is a few elementwise ops over contiguous rows instead of one tiny matmul per matrix.
+_BONE_FROM = np.array([p for p, _ in INTERGEN22_BONES])
+_BONE_TO = np.array([c for _, c in INTERGEN22_BONES])
+_EPS = 1e-8
+_LEVI = np.zeros((3, 3, 3))  # [v]x[i, j] = sum_k _LEVI[i, j, k] v_k
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI[_i, _j, _k], _LEVI[_j, _i, _k] = -1.0, 1.0
+_EYE = np.eye(3)[:, :, None, None]
 
-    def __init__(self, model: SharedSpace, robot: RobotModel, device: str = "cpu", meta: dict | None = None) -> None:
+
+def _half_turns(rest: np.ndarray) -> np.ndarray:
+    """(k, 3, 3) half turns about an axis perpendicular to each rest direction (as
+    :func:`echo_model.retarget.rotations.minimal_rotation` for opposite vectors)."""
+    ax = np.cross(rest, [1.0, 0.0, 0.0])
+    ax = np.where(np.linalg.norm(ax, axis=-1, keepdims=True) < 1e-3, np.cross(rest, [0.0, 1.0, 0.0]), ax)
+    ax = ax / np.maximum(np.linalg.norm(ax, axis=-1, keepdims=True), _EPS)
+    return 2.0 * ax[:, :, None] * ax[:, None, :] - np.eye(3)
+
+
+@dataclass(frozen=True)
+class _Level:
+    """The bones of one tree depth and their constants, in the batch-last layout."""
+
+    bones: np.ndarray  # (k,)
+    parents: np.ndarray | None  # (k,) parent bones; None at the root
+    rest: np.ndarray  # (3, k, 1)
+    rest_cross: np.ndarray  # (3, 3, k, 1): [rest]x
+    half: np.ndarray  # (3, 3, k, 1)
+
+    @classmethod
+    def of(cls, level: tuple[int, ...]) -> "_Level":
+        r = REST_DIRECTIONS[list(level)]
+        parents = None if BONE_PARENT[level[0]] < 0 else np.array([BONE_PARENT[b] for b in level])
+        return cls(np.array(level), parents, r.T[:, :, None].copy(),
+                   np.einsum("ijm,mk->ijk", _LEVI, r.T)[..., None].copy(),
+                   _half_turns(r).transpose(1, 2, 0)[..., None].copy())
+
+
+_LEVEL_CONSTS = tuple(_Level.of(level) for level in _LEVELS)
+
+
+def _minimal_rotations(level: _Level, b: np.ndarray) -> np.ndarray:
+    """(3, 3, k, N) rotations taking the level's rest directions onto the unit vectors b (3, k, N)."""
+    c = (b * level.rest).sum(0)
+    v = (level.rest_cross * b[None]).sum(1)  # rest x b
+    vx = (_LEVI[..., None, None] * v[None, None]).sum(2)
+    r = (vx[:, :, None] * vx[None, :, :]).sum(1)
+    r *= 1.0 / np.maximum(1.0 + c, 1e-6)
+    r += vx
+    r += _EYE
+    opposite = c < -1.0 + 1e-6
+    return np.where(opposite, level.half, r) if opposite.any() else r
+
+
+def rot6d_features(local: np.ndarray) -> np.ndarray:
+    """(N, 22, 3) body-frame poses → (N, 126) float32: the numpy twin of
+    :func:`echo_model.retarget.rotations.pose_to_rot6d` (float64 inside, same rules for
+    zero-length and opposite bones)."""
+    local = np.asarray(local, np.float32)
+    n_poses = local.shape[0]
+    vec = (local[:, _BONE_TO] - local[:, _BONE_FROM]).astype(np.float64).transpose(2, 1, 0)  # (3, 21, N)
+    norm = np.sqrt((vec * vec).sum(0))
+    unit = vec / np.maximum(norm, _EPS)
+    short = norm <= 1e-6
+    any_short = bool(short.any())
+    glob = np.empty((3, 3, len(_BONE_TO), n_poses))
+    loc = np.empty_like(glob)
+    for level in _LEVEL_CONSTS:
+        d = unit[:, level.bones]
+        if level.parents is None:
+            if any_short:
+                d = np.where(short[level.bones], level.rest, d)
+            r = _minimal_rotations(level, d)
+            glob[:, :, level.bones] = r
+        else:
+            parent = glob[:, :, level.parents]
+            if any_short:
+                d = np.where(short[level.bones], (parent * level.rest[None]).sum(1), d)
+            r = _minimal_rotations(level, (parent * d[:, None]).sum(0))  # d in the parent's frame
+            glob[:, :, level.bones] = (parent[:, :, None] * r[None]).sum(1)
+        loc[:, :, level.bones] = r
+    return loc[:, :2].astype(np.float32).transpose(3, 2, 1, 0).reshape(n_poses, -1)
+
+
+class _RobotHead(torch.nn.Module):
+    """Human features → standardised → human encoder → one robot's decoder → joint angles (unclamped)."""
+
+    def __init__(self, model: SharedSpace, robot: str) -> None:
+        super().__init__()
+        self.model, self.robot = model, robot
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        return self.model.decode_robot(self.robot, self.model.encode_human_features(feats))
+
+
+class OnnxRuntimeHead:
+    """:class:`_RobotHead` as one ONNX Runtime graph (batch dynamic), on one thread by default."""
+
+    def __init__(self, model: SharedSpace, robot: str, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = max(1, threads)
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        buf = io.BytesIO()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(_RobotHead(model, robot).eval(), (torch.zeros(2, model.config.human_dim),), buf,
+                              input_names=["feats"], output_names=["q"],
+                              dynamic_axes={"feats": {0: "n"}, "q": {0: "n"}}, opset_version=17, dynamo=False)
+        self.session = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+    def __call__(self, feats: np.ndarray) -> np.ndarray:
+        return self.session.run(None, {"feats": feats})[0]
+
+
+class Retargeter:
+    """Human encoder + one robot's decoder of a trained shared space, plus limit clamping.
+
+    ``runtime="onnxruntime"`` (CPU only) runs :meth:`retarget`/:meth:`retarget_local` through
+    numpy features and :class:`OnnxRuntimeHead` after checking it against torch (within
+    :data:`RUNTIME_TOLERANCE_RAD`, else it stays on torch with a warning); the latent-level
+    methods (HRI) always use torch.
+    """
+
+    def __init__(self, model: SharedSpace, robot: RobotModel, device: str = "cpu", meta: dict | None = None,
+                 runtime: str = "torch") -> None:
+        if runtime not in RUNTIMES:
+            raise ValueError(f"retargeter: runtime {runtime!r} is not one of {list(RUNTIMES)}")
+        if runtime != "torch" and device != "cpu":
+            raise ValueError(f"retargeter: runtime {runtime!r} runs on cpu, not {device!r}")
         self.model = model.to(device).eval()
         self.robot = robot
         self.device = torch.device(device)
@@ -44,10 +187,41 @@ class Retargeter:
         lo, hi = _inside_float32(robot.lower, robot.upper)
         self._lower = torch.as_tensor(lo, device=self.device)
         self._upper = torch.as_tensor(hi, device=self.device)
+        self._lower_np, self._upper_np = lo, hi
+        self.runtime = "torch"
+        self._head: OnnxRuntimeHead | None = None
+        if runtime == "onnxruntime":
+            self._use_onnxruntime()
+
+    def _use_onnxruntime(self) -> None:
+        """Export, check against torch on poses the shared space itself decodes, switch if they agree."""
+        head = OnnxRuntimeHead(self.model, self.robot.name, torch.get_num_threads())
+        local = self.check_poses()
+        want = self.retarget_local(local).positions
+        self._head, self.runtime = head, "onnxruntime"
+        err = float(np.abs(self.retarget_local(local).positions - want).max())
+        if not err <= RUNTIME_TOLERANCE_RAD:
+            self._head, self.runtime = None, "torch"
+            log.warning("robot %s: onnxruntime joint angles differ from torch by %.2e (> %.0e): keeping torch",
+                        self.robot.name, err, RUNTIME_TOLERANCE_RAD)
+            return
+        log.info("robot %s: runtime onnxruntime (matches torch within %.1e, max %.1e)", self.robot.name,
+                 RUNTIME_TOLERANCE_RAD, err)
+
+    def check_poses(self, n: int = 64, seed: int = 0) -> np.ndarray:
+        """(n, 22, 3) body-frame poses for comparing runtimes: the human decoder's poses of random
+        latents (in the space's own range), one with every bone opposite its rest direction."""
+        g = torch.Generator().manual_seed(seed)
+        with torch.inference_mode():
+            z = torch.randn(n - 1, self.model.config.latent_dim, generator=g).to(self.device)
+            poses = self.model.decode_human(z).cpu().numpy()
+            flip = np.concatenate([_half_turns(REST_DIRECTIONS)[..., 0], _half_turns(REST_DIRECTIONS)[..., 1]], -1)
+            opposite = rot6d_to_pose(torch.as_tensor(flip.reshape(1, -1)), self.model.bone_lengths.cpu()).numpy()
+        return np.concatenate([poses, opposite]).astype(np.float32)
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, robot: str = "tiago_dual",
-             robot_path=None, device: str = "cpu") -> "Retargeter":
+             robot_path=None, device: str = "cpu", runtime: str = "torch") -> "Retargeter":
         """Load ``checkpoint`` (None → shipped default) for ``robot`` (URDF via ``robot_path``/search path)."""
         model, robots, meta = ckpt.load(checkpoint, device)
         rm = get_robot(robot, robot_path)
@@ -61,7 +235,7 @@ class Retargeter:
                 f"the loaded config has {list(rm.joint_names)}")
         if not (np.allclose(trained["lower"], rm.lower, atol=1e-6) and np.allclose(trained["upper"], rm.upper, atol=1e-6)):
             log.warning("robot %s: URDF %s limits differ from the checkpoint's; clamping uses the URDF", rm.name, rm.urdf_path)
-        return cls(model, rm, device, meta)
+        return cls(model, rm, device, meta, runtime)
 
     # ------------------------------------------------------------------ contract
     @property
@@ -89,10 +263,22 @@ class Retargeter:
         """As :meth:`retarget` for poses already in the body frame (derived joints are rebuilt
         from the measured ones first, :func:`canonical_joints`)."""
         local = canonical_joints(np.asarray(local, dtype=np.float32))
+        if self._head is not None:
+            return self._clamp_np(self._head(self._features(local)))
         with torch.inference_mode():
             z = self.model.encode_human(torch.as_tensor(local, dtype=torch.float32, device=self.device))
             q, n = self._clamp(self.model.decode_robot(self.robot.name, z))
         return RetargetResult(q.cpu().numpy(), n)
+
+    def _features(self, local: np.ndarray) -> np.ndarray:
+        """numpy :meth:`SharedSpace.human_features`."""
+        if self.model.config.human_input == "rot6d":
+            return rot6d_features(local)
+        return local.reshape(local.shape[0], -1)
+
+    def _clamp_np(self, q: np.ndarray) -> RetargetResult:
+        out = np.minimum(np.maximum(q, self._lower_np), self._upper_np)
+        return RetargetResult(out, int(np.count_nonzero(out != q)))
 
     def clamp(self, q: np.ndarray) -> RetargetResult:
         """(N, J) joint angles (e.g. a robot decoder's forecast) → clamped into the URDF limits."""
