@@ -212,7 +212,11 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
 
 def in_process_chain(profile_path: Path, seconds: float) -> dict:
     """Frames → Scheduler → Forecaster → make_target → JointSmoother.update → to_command, as
-    plain calls at 30 Hz in this process with the services' own objects; ms from capture."""
+    plain calls at 30 Hz in this process with the services' own objects; ms from capture, and
+    under ``stages`` each stage's own time (``forecast``: capture → forecast ready, the frame's
+    scheduling included; ``retarget``: make_target; ``smooth``: offer + plan + command), and
+    ``retarget_torch``: make_target of the same forecast on the torch runtime (the reference),
+    timed after the chain's own latency is taken."""
     import torch
 
     from services.forecast import Scheduler, load_forecaster, run_batches
@@ -220,12 +224,14 @@ def in_process_chain(profile_path: Path, seconds: float) -> dict:
     from services.profile import load_profile
     from services.retarget import load_retargeter, make_target
     from services.smooth import build_smoother, float32_bounds, to_command
+    from echo_model.retarget import Retargeter
     from protocol.messages import Forecast
 
     torch.set_num_threads(1)
     profile = load_profile(profile_path)
     fcfg, rcfg = profile.services["forecast"], profile.services["retarget"]
     forecaster, retargeter = load_forecaster(fcfg), load_retargeter(rcfg, profile)
+    reference = Retargeter(retargeter.model, retargeter.robot)  # torch
     smoother = build_smoother(profile, "smooth")
     bounds = float32_bounds(smoother.limits.lower, smoother.limits.upper)
     scene = profile.scenes[0]
@@ -234,6 +240,7 @@ def in_process_chain(profile_path: Path, seconds: float) -> dict:
     clip = load_clips("synthetic?n=2&seed=5&duration=6", 30.0)[0]
     robot, person = profile.robot.name, profile.robot.stands_in_for
     lat: list[float] = []
+    stages: dict[str, list[float]] = {"forecast": [], "retarget": [], "smooth": [], "retarget_torch": []}
     frames = int(seconds * 30) + forecaster.observe_frames + 30  # + the buffer fill and a warm-up second
     nxt = time.monotonic()
     for i in range(frames):
@@ -241,17 +248,28 @@ def in_process_chain(profile_path: Path, seconds: float) -> dict:
         for k, p in enumerate(scene.persons):
             sched.add(scene.id, p, clip.joints[k, i % clip.num_frames], capture, i, source_id="bench")
         for job, pred, ms, batch in run_batches(forecaster, sched.due(), fcfg.max_batch):
+            forecast_ns = time.time_ns()
             fc = Forecast(scene=job.scene, persons=job.persons, fps=forecaster.fps, joints=pred,
                           model_id=forecaster.model_id, input_capture_time_ns=job.input_capture_ns, seq=job.seq,
-                          timings_ms={"inference": ms}, published_time_ns=time.time_ns())
+                          timings_ms={"inference": ms}, published_time_ns=forecast_ns)
+            t0 = time.perf_counter()
             target = make_target(retargeter, fc, robot, person)
+            t1 = time.perf_counter()
             cmd = smoother.update(target, time.time_ns())
             to_command(cmd, robot, list(retargeter.joint_names), i, time.time_ns(), bounds)
+            t2 = time.perf_counter()
             if i >= forecaster.observe_frames + 30:
                 lat.append((time.time_ns() - capture) / 1e6)
+                stages["forecast"].append((forecast_ns - capture) / 1e6)
+                stages["retarget"].append((t1 - t0) * 1e3)
+                stages["smooth"].append((t2 - t1) * 1e3)
+                t3 = time.perf_counter()
+                make_target(reference, fc, robot, person)
+                stages["retarget_torch"].append((time.perf_counter() - t3) * 1e3)
         nxt += 1 / 30
         time.sleep(max(0.0, nxt - time.monotonic()))
-    return summary(lat)
+    return {**summary(lat), "retarget_runtime": retargeter.runtime,
+            "stages": {name: summary(ms) for name, ms in stages.items()}}
 
 
 # ----------------------------------------------------------------------------- part 2
@@ -354,6 +372,8 @@ def main() -> int:
         s = p1[k]
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
               f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
+    for name, st in p1["in_process_chain"]["stages"].items():
+        print(f"  in-process {name:<11} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
     chain, cmd = p1["in_process_chain"], p1["capture_to_command"]
     price = {q: ratio(cmd[q], chain[q]) for q in ("p50", "p99")}
     print("price of distribution (capture_to_command / in_process_chain): "
