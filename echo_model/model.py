@@ -88,8 +88,13 @@ class EchoConfig(WindowConfig):
     # Frames (or DCT coefficients) per token: the transformer sees window / patch tokens, each
     # encoding ``patch`` consecutive poses (a lossless regrouping that cuts the attention cost).
     patch: int = 1
+    # With use_dct: the transformer sees only the ``dct_keep`` lowest DCT coefficients (0 = all) as
+    # tokens and its output has no higher ones; the per-person path carries the fast motion.
+    dct_keep: int = 0
 
     def __post_init__(self) -> None:
+        if self.dct_keep and (not self.use_dct or self.patch > 1 or not 0 < self.dct_keep <= self.window):
+            raise ValueError(f"dct_keep={self.dct_keep} needs use_dct, patch=1 and at most {self.window} coefficients")
         if self.patch < 1 or self.window % self.patch or (not self.use_dct and self.observe % self.patch):
             raise ValueError(f"patch={self.patch} must divide the window ({self.window} frames)"
                              + ("" if self.use_dct else f" and observe ({self.observe})"))
@@ -279,7 +284,7 @@ class EchoModel(nn.Module):
         d = c.d_model
         if c.patch > 1 and (encoder is not None or decoder is not None):
             raise ValueError("patch > 1 needs ECHO's own pose encoder/decoder (a token holds several poses)")
-        self.tokens = c.window // c.patch
+        self.tokens = c.dct_keep or c.window // c.patch
         self.encoder = encoder if encoder is not None else PoseEncoder(c.num_joints * c.patch, d)
         self.decoder = decoder if decoder is not None else PoseDecoder(c.num_joints * c.patch, d, zero_init=c.residual_last_pose)
         self.register_buffer("time_emb", sinusoidal_embedding(self.tokens, d), persistent=False)
@@ -288,7 +293,7 @@ class EchoModel(nn.Module):
             self.text_proj = nn.Linear(c.text_dim, d)
             self.no_intent = nn.Parameter(torch.randn(d) * 0.02)
         if c.use_dct:
-            self.register_buffer("dct", dct_matrix(c.window), persistent=False)
+            self.register_buffer("dct", dct_matrix(c.window)[: self.tokens], persistent=False)
         if c.center_persons:
             self.root_emb = nn.Linear(3, d)
         layer = nn.TransformerEncoderLayer(
