@@ -293,7 +293,7 @@ class EchoModel(nn.Module):
             self.text_proj = nn.Linear(c.text_dim, d)
             self.no_intent = nn.Parameter(torch.randn(d) * 0.02)
         if c.use_dct:
-            self.register_buffer("dct", dct_matrix(c.window)[: self.tokens], persistent=False)
+            self.register_buffer("dct", dct_matrix(c.window)[: c.dct_keep or c.window], persistent=False)
         if c.center_persons:
             self.root_emb = nn.Linear(3, d)
         layer = nn.TransformerEncoderLayer(
