@@ -72,6 +72,7 @@ class TrainConfig:
     speed: float = 0.0               # speed augmentation: resample windows by a factor in [1-speed, 1+speed] (half of them)
     root_shift: float = 0.0          # std (m) of a random floor-plane shift of each person (the dyad's spacing varies)
     ema: float = 0.0                 # exponential moving average of the weights (0 = off); val and checkpoint use it
+    gate_ramp: bool = False          # no epochs: ECHO's path gate becomes a ramp over the horizon chosen on val
     train_only: str | None = None    # comma-separated parameter-name prefixes to train; the rest is frozen
     simlpe_lr_scale: float = 0.3     # ECHO's siMLPe path learns at this share of lr (it diverges at 1e-3); 0 = frozen
     loss: LossWeights | None = None  # None: default_loss(model)
@@ -320,6 +321,8 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
     if linear is not None and not bool(linear.A.any()):  # a fresh (zero) linear path is fitted, not trained
         fit_linear_path(linear, data)
 
+    if cfg.gate_ramp:
+        return _gate_ramp(cfg, model, model_cfg, val)
     ema = copy.deepcopy(model).eval() if cfg.ema > 0 else None
     opt = torch.optim.AdamW(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg.warmup_epochs, cfg.decay))
@@ -398,6 +401,61 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         state_path.unlink()
     return {"epochs": history[-1]["epoch"], "history": history, "train_time_s": elapsed, "windows": n,
             "completed": completed, "out": str(out)}
+
+
+RAMP_OFFSETS = tuple(x / 2 for x in range(-12, 3))   # a: gate logit before the first future frame
+RAMP_SLOPES = tuple(float(x) for x in range(0, 15))  # b: logit rise over the whole horizon
+
+
+def choose_gate_ramp(model, val: Batches, device: str = "cpu") -> tuple[float, float, float]:
+    """The gate ``logit(h) = a + b * (h + 1) / H`` (same for every joint) with the lowest val JPE.
+
+    A gate fitted on the training split trusts whichever part fits that split best (both parts
+    have seen it); two numbers chosen on held-out windows do not. Returns (a, b, val JPE mm).
+    """
+    gate = model.path_gate
+    saved = gate.detach().clone()
+    with torch.no_grad():
+        gate.fill_(30.0)
+        net = _val_predictions(model, val, device)
+        gate.fill_(-30.0)
+        base = _val_predictions(model, val, device)
+        gate.copy_(saved)
+    h = net.shape[2]
+    frac = torch.arange(1, h + 1, dtype=torch.float32) / h
+    v = val.fut_valid
+    best = (float("inf"), 0.0, 0.0)
+    for a in RAMP_OFFSETS:
+        for b in RAMP_SLOPES:
+            w = torch.sigmoid(a + b * frac).view(1, 1, h, 1, 1)
+            err = (base + w * (net - base) - val.fut).norm(dim=-1)
+            best = min(best, (1000.0 * float(err[v].sum()) / max(int(v.sum()), 1), a, b))
+    return best[1], best[2], best[0]
+
+
+def _val_predictions(model, data: Batches, device: str, batch_size: int = 256) -> Tensor:
+    model.eval()
+    out = []
+    for start in range(0, len(data), batch_size):
+        sl = torch.arange(start, min(start + batch_size, len(data)))
+        emb, has = _texts_for(sl, data, 0.0, None)
+        out.append(model(data.obs[sl].to(device), emb.to(device), has.to(device), need_ind=False)["pred"].cpu())
+    return torch.cat(out)
+
+
+def _gate_ramp(cfg: TrainConfig, model, model_cfg, val: Batches | None) -> dict:
+    if val is None or getattr(model, "path_gate", None) is None:
+        raise ValueError("--gate-ramp needs --val and a model with a path and its gate (--set path_gate=true)")
+    t0 = time.perf_counter()
+    a, b, jpe = choose_gate_ramp(model, val, cfg.device)
+    h = model_cfg.horizon
+    with torch.no_grad():
+        model.path_gate.copy_((a + b * torch.arange(1, h + 1, dtype=torch.float32) / h).view(h, 1, 1).expand_as(model.path_gate))
+    elapsed = time.perf_counter() - t0
+    log.info("gate ramp a=%+.1f b=%.0f: val JPE %.1f mm (%d x %d grid)", a, b, jpe, len(RAMP_OFFSETS), len(RAMP_SLOPES))
+    history = [{"epoch": 0, "gate_ramp": [a, b], "val_jpe_mm": jpe}]
+    _save(cfg, model, model_cfg, history, elapsed)
+    return {"epochs": 0, "history": history, "train_time_s": elapsed, "windows": 0, "completed": True, "out": cfg.out}
 
 
 def fit_linear_path(path, data: Batches, ridge: float = 1e-2) -> None:
@@ -498,7 +556,7 @@ def _save(cfg: TrainConfig, model, model_cfg, history: list[dict], elapsed: floa
         "torch": str(torch.__version__),
         "threads": torch.get_num_threads(),
     }
-    metrics = {"history": history, "final_loss": history[-1]["loss"]}
+    metrics = {"history": history, "final_loss": history[-1].get("loss")}
     if "val_jpe_mm" in history[-1]:
         metrics["val_jpe_mm"] = history[-1]["val_jpe_mm"]
     ckpt = ckpt_io.Checkpoint(

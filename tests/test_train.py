@@ -230,3 +230,35 @@ def test_a_fresh_linear_path_is_fitted_in_closed_form_to_the_training_motion(tmp
     summary = train(TrainConfig(**{**_cfg(tmp_path).__dict__, "epochs": 1,
                                    "model_config": dict(TINY, linear_path=True, path_gate=True)}), windows=long_walks)
     assert bool(ckpt_io.load(summary["out"]).build().linear.A.any())  # fitted before the first step
+
+
+def test_gate_ramp_is_the_grid_point_with_the_lowest_val_error_and_is_written_to_the_checkpoint(tmp_path):
+    from echo_model.text import TextEncoder
+    from echo_model.train import RAMP_OFFSETS, RAMP_SLOPES, choose_gate_ramp, masked_jpe_mm, to_batches
+
+    cfg = dict(TINY, use_dct=True, simlpe_path=True, simlpe_blocks=1, path_gate=True)
+    first = train(TrainConfig(**{**_cfg(tmp_path).__dict__, "epochs": 1, "model_config": cfg}), windows=_windows())
+    val = to_batches(_windows(3), TextEncoder())
+    model = ckpt_io.load(first["out"]).build().eval()
+    torch.nn.init.normal_(model.simlpe.fc_out.weight, std=0.05)  # the two parts disagree
+    a, b, jpe = choose_gate_ramp(model, val)
+    h = model.config.horizon
+    frac = torch.arange(1, h + 1, dtype=torch.float32) / h
+
+    def val_jpe(a_: float, b_: float) -> float:
+        with torch.no_grad():
+            model.path_gate.copy_((a_ + b_ * frac).view(h, 1, 1).expand_as(model.path_gate))
+        return masked_jpe_mm(model, val, "cpu")
+
+    assert val_jpe(a, b) == pytest.approx(jpe, rel=1e-4)
+    for other in ((RAMP_OFFSETS[0], RAMP_SLOPES[0]), (RAMP_OFFSETS[-1], RAMP_SLOPES[-1]), (0.0, 5.0)):
+        assert jpe <= val_jpe(*other) + 1e-6
+    out = tmp_path / "ramp.pt"
+    summary = train(TrainConfig(**{**_cfg(tmp_path).__dict__, "out": str(out), "init": first["out"], "gate_ramp": True,
+                                   "model_config": cfg}), windows=_windows(), val_windows=_windows(3))
+    ramp = summary["history"][-1]["gate_ramp"]
+    gate = ckpt_io.load(out).build().path_gate.detach().float()
+    assert torch.allclose(gate[:, 0, 0], ramp[0] + ramp[1] * frac, atol=1e-2)  # fp16 checkpoints are not stored here
+    with pytest.raises(ValueError, match="--gate-ramp needs --val"):
+        train(TrainConfig(**{**_cfg(tmp_path).__dict__, "out": str(tmp_path / "x.pt"), "gate_ramp": True,
+                             "model_config": cfg}), windows=_windows())

@@ -77,6 +77,7 @@ def register(app: typer.Typer) -> None:
         ema: float = typer.Option(0.0, "--ema", help="EMA decay of the weights per step (0 = off)."),
         weight_decay: float = typer.Option(1e-2, "--weight-decay"),
         no_paraphrases: bool = typer.Option(False, "--no-paraphrases", help="Train on the class sentences only."),
+        gate_ramp: bool = typer.Option(False, "--gate-ramp", help="No epochs: set ECHO's path gate to the ramp over the horizon with the lowest --val error."),
     ) -> None:
         """Train ECHO (or the mlp/ar baseline) on data specs; writes a checkpoint each epoch."""
         from dataclasses import replace
@@ -97,7 +98,7 @@ def register(app: typer.Typer) -> None:
             val_data=[s.strip() for s in val.split(";") if s.strip()] if val else [], init=init, resume=resume,
             half=half, keep_state=keep_state, threads=threads, max_minutes=max_minutes,
             text_dropout=text_dropout, speed=speed, root_shift=root_shift, ema=ema, weight_decay=weight_decay,
-            paraphrases=not no_paraphrases, init_path=init_path, simlpe_lr_scale=simlpe_lr_scale, train_only=train_only,
+            paraphrases=not no_paraphrases, gate_ramp=gate_ramp, init_path=init_path, simlpe_lr_scale=simlpe_lr_scale, train_only=train_only,
             command=_command_line(ctx, "train"),
         )
         try:
@@ -107,6 +108,10 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         last = summary["history"][-1]
         extra = f", val JPE {last['val_jpe_mm']:.1f} mm" if "val_jpe_mm" in last else ""
+        if "gate_ramp" in last:
+            a, b = last["gate_ramp"]
+            typer.echo(f"{summary['out']}: path gate = ramp a={a:+.1f} b={b:.0f} over the horizon{extra}")
+            return
         typer.echo(f"{summary['out']}: {summary['epochs']} epochs on {summary['windows']} windows in "
                    f"{summary['train_time_s']:.0f} s, final loss {last['loss']:.5f}{extra}")
 
