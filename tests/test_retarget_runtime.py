@@ -65,6 +65,7 @@ def test_onnxruntime_retargets_the_shipped_space_as_torch_does(pairs, robot):
     assert (got.positions >= fast._lower_np).all() and (got.positions <= fast._upper_np).all()
     one = fast.retarget(world[:1]).positions  # batch 1, as a single-pose caller sends it
     np.testing.assert_allclose(one, want.positions[:1], atol=RUNTIME_TOLERANCE_RAD, rtol=0)
+    assert fast.retarget(world[:0]).positions.shape == want.positions[:0].shape
 
 
 def test_onnxruntime_that_disagrees_stays_on_torch(pairs, monkeypatch):

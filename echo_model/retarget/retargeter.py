@@ -130,7 +130,7 @@ def rot6d_features(local: np.ndarray) -> np.ndarray:
             r = _minimal_rotations(level, (parent * d[:, None]).sum(0))  # d in the parent's frame
             glob[:, :, level.bones] = (parent[:, :, None] * r[None]).sum(1)
         loc[:, :, level.bones] = r
-    return loc[:, :2].astype(np.float32).transpose(3, 2, 1, 0).reshape(n_poses, -1)
+    return loc[:, :2].astype(np.float32).transpose(3, 2, 1, 0).reshape(n_poses, 6 * len(_BONE_TO))
 
 
 class _RobotHead(torch.nn.Module):
@@ -274,7 +274,7 @@ class Retargeter:
         """numpy :meth:`SharedSpace.human_features`."""
         if self.model.config.human_input == "rot6d":
             return rot6d_features(local)
-        return local.reshape(local.shape[0], -1)
+        return local.reshape(local.shape[0], local.shape[1] * local.shape[2])
 
     def _clamp_np(self, q: np.ndarray) -> RetargetResult:
         out = np.minimum(np.maximum(q, self._lower_np), self._upper_np)
