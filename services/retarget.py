@@ -26,7 +26,7 @@ STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robo
 
 
 def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
-    """The profile's retargeter on ONNX Runtime (3x faster than torch here, bench/retarget_bench.py;
+    """The profile's retargeter on ONNX Runtime (~2.3x faster than torch here, bench/retarget_bench.py;
     it stays on torch, with a warning, if the two disagree)."""
     from echo_model.retarget import Retargeter
 

@@ -1,10 +1,10 @@
 """Runtime retargeting: world-frame human poses → robot joint positions inside the limits.
 
 Two runtimes give the same joint angles (to :data:`RUNTIME_TOLERANCE_RAD`): ``torch`` (the
-reference: the model's own modules) and ``onnxruntime`` (the services' choice, ~3x faster on one
-CPU thread): there the rot6d features are computed in numpy (:func:`rot6d_features`: most of the
-torch path's time is the per-op cost of many small tensors) and the two MLPs with their
-normalisation run as one ONNX Runtime graph.
+reference: the model's own modules) and ``onnxruntime`` (the services' choice, ~2.3x faster for
+a 45-frame horizon on one CPU thread, bench/retarget_bench.py). There the rot6d features are
+computed in numpy (:func:`rot6d_features`; most of the torch path's time is the per-op cost of
+many small tensors) and the two MLPs with their normalisation run as one ONNX Runtime graph.
 """
 
 from __future__ import annotations
@@ -215,7 +215,8 @@ class Retargeter:
         with torch.inference_mode():
             z = torch.randn(n - 1, self.model.config.latent_dim, generator=g).to(self.device)
             poses = self.model.decode_human(z).cpu().numpy()
-            flip = np.concatenate([_half_turns(REST_DIRECTIONS)[..., 0], _half_turns(REST_DIRECTIONS)[..., 1]], -1)
+            half = _half_turns(REST_DIRECTIONS)
+            flip = np.concatenate([half[..., 0], half[..., 1]], -1)  # rot6d: the first two columns
             opposite = rot6d_to_pose(torch.as_tensor(flip.reshape(1, -1)), self.model.bone_lengths.cpu()).numpy()
         return np.concatenate([poses, opposite]).astype(np.float32)
 
