@@ -11,6 +11,16 @@ retraining here, because both sides meet in the latent.
 The ECHO trunk (:class:`echo_model.model.EchoModel`) runs unchanged on these tokens (packed as
 (K, 3) "joints", its person-frame and centring switched off: the scene frame is applied here,
 before the frozen encoders), with its residual to the last observed token.
+
+``human_residual`` (issue 11's human accuracy): the frozen 12-d latent cannot reconstruct a
+pose better than ~87 mm, so a human agent whose only way in and out is that latent forecasts
+no better. With the switch on, the token also carries the agent's own body-frame xyz pose
+(66 numbers): ECHO's encoder adds a trainable encoding of it to the latent's, and a human's
+forecast is its last observed pose plus the trunk's xyz change plus the frozen decoder's change
+(decoded forecast latent minus decoded last latent). A robot agent has no xyz pose of its own:
+its xyz part is the frozen human decoder's reading of its robot latent (robot encoder → human
+decoder), so it still enters only through its robot encoder and leaves through its robot
+decoder; training shows person 1 that way half the time, as a robot would look.
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ class SharedForecastConfig(WindowConfig):
     n_temporal_mlp: int = 2
     n_refine: int = 2
     dropout: float = 0.1
+    human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -61,16 +72,30 @@ def rotation_from_forward(fwd: Tensor) -> Tensor:
                         torch.stack([fx, zero, fz], -1)], dim=-2)
 
 
-class TokenEncoder(nn.Module):
-    """ECHO's pose encoder on shared-space tokens: (..., K, 3) packed token → (..., D)."""
+POSE_DIM = 22 * 3  # the xyz part of a token with ``human_residual``
 
-    def __init__(self, token_dim: int, d_model: int) -> None:
+
+class TokenEncoder(nn.Module):
+    """ECHO's pose encoder on shared-space tokens: (..., K, 3) packed token → (..., D).
+
+    With ``pose_dim`` > 0 the token's last ``pose_dim`` numbers (body-frame xyz) get their own
+    trainable encoding, added to the latent's: the residual the frozen latent cannot carry."""
+
+    def __init__(self, token_dim: int, d_model: int, pose_dim: int = 0) -> None:
         super().__init__()
-        self.token_dim = token_dim
-        self.net = nn.Sequential(nn.Linear(token_dim, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, d_model))
+        self.token_dim, self.pose_dim = token_dim, pose_dim
+        core = token_dim - pose_dim
+        self.net = nn.Sequential(nn.Linear(core, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, d_model))
+        self.pose_net = (nn.Sequential(nn.Linear(pose_dim, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, d_model))
+                         if pose_dim else None)
 
     def forward(self, packed: Tensor) -> Tensor:
-        return self.net(packed.flatten(-2)[..., :self.token_dim])
+        flat = packed.flatten(-2)[..., :self.token_dim]
+        core = self.token_dim - self.pose_dim
+        out = self.net(flat[..., :core])
+        if self.pose_net is not None:
+            out = out + self.pose_net(flat[..., core:])
+        return out
 
 
 class TokenDecoder(nn.Module):
@@ -98,13 +123,15 @@ class SharedForecaster(nn.Module):
         self.space = space.eval()
         for p in self.space.parameters():
             p.requires_grad_(False)
-        self.token_dim = space.config.latent_dim + ROOT_DIM
+        self.core_dim = space.config.latent_dim + ROOT_DIM  # latent + where the agent stands
+        pose_dim = POSE_DIM if c.human_residual else 0
+        self.token_dim = self.core_dim + pose_dim
         self.packed_joints = math.ceil(self.token_dim / 3)
         ecfg = EchoConfig(num_joints=self.packed_joints, observe=c.observe, horizon=c.horizon, d_model=c.d_model,
                           n_heads=c.n_heads, n_self_layers=c.n_self_layers, n_temporal_mlp=c.n_temporal_mlp,
                           n_refine=c.n_refine, dropout=c.dropout, use_text=False, use_dct=False,
                           residual_last_pose=True, person_frame=False, center_persons=False)
-        self.echo = EchoModel(ecfg, TokenEncoder(self.token_dim, c.d_model),
+        self.echo = EchoModel(ecfg, TokenEncoder(self.token_dim, c.d_model, pose_dim),
                               TokenDecoder(self.token_dim, self.packed_joints, c.d_model))
 
     def train(self, mode: bool = True) -> "SharedForecaster":
@@ -114,27 +141,55 @@ class SharedForecaster(nn.Module):
 
     # ------------------------------------------------------------------ tokens
     def human_tokens(self, poses: Tensor) -> Tensor:
-        """(B, T, 22, 3) scene-frame poses → (B, T, token_dim) (derived joints rebuilt first)."""
-        poses = canonical_joints(poses)
-        fwd, rot = facing(poses)
-        pelvis = poses[..., _PELVIS, :]
-        local = torch.einsum("btij,btkj->btki", rot, poses - pelvis[..., None, :])
+        """(B, T, 22, 3) scene-frame poses → (B, T, token_dim) (derived joints rebuilt first for the
+        latent; the xyz part, with ``human_residual``, is the measured pose in that body frame)."""
+        canon = canonical_joints(poses)
+        fwd, rot = facing(canon)
+        pelvis = canon[..., _PELVIS, :]
+        local = torch.einsum("btij,btkj->btki", rot, canon - pelvis[..., None, :])
         b, t = poses.shape[:2]
         z = self.space.encode_human(local.reshape(b * t, 22, 3)).reshape(b, t, -1)
-        return torch.cat([z, pelvis, fwd], dim=-1)
+        parts = [z, pelvis, fwd]
+        if self.config.human_residual:
+            own = torch.einsum("btij,btkj->btki", rot, poses - pelvis[..., None, :])
+            parts.append(own.reshape(b, t, POSE_DIM))
+        return torch.cat(parts, dim=-1)
+
+    def robot_like(self, tokens: Tensor) -> Tensor:
+        """Tokens with the xyz part replaced by the frozen human decoder's reading of the latent:
+        what an agent seen only through the shared space looks like (a robot; training's person 1)."""
+        if not self.config.human_residual:
+            return tokens
+        lat = self.space.config.latent_dim
+        return torch.cat([tokens[..., :self.core_dim], self._decoded_local(tokens[..., :lat]).flatten(-2)], dim=-1)
+
+    def _decoded_local(self, z: Tensor) -> Tensor:
+        """(B, T, latent) → (B, T, 22, 3) body-frame pose, pelvis at the origin (frozen human decoder)."""
+        b, t = z.shape[:2]
+        local = self.space.decode_human(z.reshape(b * t, -1)).reshape(b, t, 22, 3)
+        return local - local[..., _PELVIS:_PELVIS + 1, :]
 
     def robot_tokens(self, robot: str, q: Tensor, root: Tensor, fwd: Tensor) -> Tensor:
         """(B, T, J) joint angles + scene-frame root (B, T, 3) and forward (B, T, 2) → (B, T, token_dim)."""
         b, t = q.shape[:2]
         z = self.space.encode_robot(robot, q.reshape(b * t, -1)).reshape(b, t, -1)
-        return torch.cat([z, root, fwd / fwd.norm(dim=-1, keepdim=True).clamp_min(1e-6)], dim=-1)
+        tok = torch.cat([z, root, fwd / fwd.norm(dim=-1, keepdim=True).clamp_min(1e-6)], dim=-1)
+        if self.config.human_residual:
+            tok = self.robot_like(torch.cat([tok, tok.new_zeros(b, t, POSE_DIM)], dim=-1))
+        return tok
 
-    def human_pose(self, tokens: Tensor) -> Tensor:
-        """(B, T, token_dim) → (B, T, 22, 3) scene-frame poses through the frozen human decoder."""
-        b, t = tokens.shape[:2]
+    def human_pose(self, tokens: Tensor, last: Tensor | None = None) -> Tensor:
+        """(B, T, token_dim) → (B, T, 22, 3) scene-frame poses through the frozen human decoder.
+
+        With ``human_residual``: the token's xyz part (last observed pose + the trunk's change) plus
+        the frozen decoder's change from ``last`` (B, 1, token_dim), the last observed token."""
         lat = self.space.config.latent_dim
-        local = self.space.decode_human(tokens[..., :lat].reshape(b * t, lat)).reshape(b, t, 22, 3)
-        local = local - local[..., _PELVIS:_PELVIS + 1, :]
+        local = self._decoded_local(tokens[..., :lat])
+        if self.config.human_residual:
+            if last is None:
+                raise ValueError("human_residual: human_pose needs the last observed token")
+            own = tokens[..., self.core_dim:].unflatten(-1, (22, 3))
+            local = own + local - self._decoded_local(last[..., :lat])
         rot = rotation_from_forward(tokens[..., lat + 3:lat + 5])
         return torch.einsum("btji,btkj->btki", rot, local) + tokens[..., None, lat:lat + 3]
 
@@ -162,7 +217,7 @@ class SharedForecaster(nn.Module):
         x = to_frame(obs, origin, rot)
         tok = torch.stack([self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])], dim=1)
         pred = self.forward_tokens(tok)
-        poses = torch.stack([self.human_pose(pred[:, 0]), self.human_pose(pred[:, 1])], dim=1)
+        poses = torch.stack([self.human_pose(pred[:, i], tok[:, i, -1:]) for i in (0, 1)], dim=1)
         return from_frame(poses, origin, rot), pred
 
     def forecast_with_robot(self, human_obs: Tensor, robot: str, robot_q: Tensor, robot_root: Tensor,
@@ -176,4 +231,4 @@ class SharedForecaster(nn.Module):
         f3 = torch.einsum("bij,btj->bti", rot, f3)
         tok = torch.stack([self.human_tokens(x), self.robot_tokens(robot, robot_q, root, f3[..., [0, 2]])], dim=1)
         pred = self.forward_tokens(tok)
-        return from_frame(self.human_pose(pred[:, 0]), origin, rot), self.robot_joints(robot, pred[:, 1])
+        return from_frame(self.human_pose(pred[:, 0], tok[:, 0, -1:]), origin, rot), self.robot_joints(robot, pred[:, 1])

@@ -4,6 +4,11 @@ The shared space stays frozen; only the ECHO trunk and its token projections lea
 decoded future poses against the true ones (mean joint distance over valid joints, as JPE) plus
 the forecast tokens against the tokens of the true future. Resumable like the retargeter's
 training (a state every ``checkpoint_every_s``); stops at ``time_limit_s``.
+
+With ``human_residual`` the token loss covers the latent and root part only (the xyz part is
+scored by the pose loss), and a sample's person 1 is shown robot-like (its xyz part read back
+from its latent, :meth:`SharedForecaster.robot_like`) with probability ``robot_like_p``: at run
+time the robot agent has no xyz pose of its own, and training must have seen that.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ class SharedTrainConfig:
     lr_final: float = 3e-5
     seed: int = 0
     token_weight: float = 1.0
+    robot_like_p: float = 0.5  # human_residual only: person 1 seen as a robot would be
     time_limit_s: float | None = None
     checkpoint_every_s: float = 120.0
     log_every: int = 50
@@ -94,10 +100,12 @@ def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Te
     """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``."""
     pred = model.forward_tokens(obs_tok)  # (B, 2, H, F)
     fm = fut_valid.any(dim=-1).float()[..., None]  # frames with any real joint (not padding)
-    tok = (((pred - fut_tok) ** 2) * fm).sum() / (fm.sum() * pred.shape[-1]).clamp_min(1.0)
+    core = model.core_dim
+    tok = (((pred[..., :core] - fut_tok[..., :core]) ** 2) * fm).sum() / (fm.sum() * core).clamp_min(1.0)
     sub = pred[:, :, frames]  # (B, 2, k, F)
     b = sub.shape[0]
-    poses = model.human_pose(sub.reshape(b * 2, len(frames), -1)).reshape(b, 2, len(frames), 22, 3)
+    last = obs_tok[:, :, -1:].reshape(b * 2, 1, -1)
+    poses = model.human_pose(sub.reshape(b * 2, len(frames), -1), last).reshape(b, 2, len(frames), 22, 3)
     err = (poses - fut_pose[:, :, frames]).norm(dim=-1)
     m = fut_valid[:, :, frames].float()
     pose = (err * m).sum() / m.sum().clamp_min(1.0)
@@ -140,7 +148,11 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         idx = torch.as_tensor(rng.integers(0, n, cfg.batch))
         var = int(rng.random() < 0.5)  # the two persons are interchangeable: swap roles half the time
         frames = torch.as_tensor(np.sort(rng.choice(horizon, min(pose_frames, horizon), replace=False)))
-        terms = loss_terms(model, tw.obs[var, idx], tw.fut[var, idx], tw.fut_pose[var, idx], tw.fut_valid[var, idx],
+        obs_tok = tw.obs[var, idx]
+        if model.config.human_residual and rng.random() < cfg.robot_like_p:
+            with torch.no_grad():
+                obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
+        terms = loss_terms(model, obs_tok, tw.fut[var, idx], tw.fut_pose[var, idx], tw.fut_valid[var, idx],
                            frames, cfg.token_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()

@@ -289,6 +289,8 @@ def register(app: typer.Typer) -> None:
         batch: int = typer.Option(64, "--batch", min=1, help="Samples per step."),
         d_model: int = typer.Option(64, "--d-model", min=8),
         layers: int = typer.Option(1, "--layers", min=1, help="Self-attention layers and refinement iterations."),
+        human_residual: bool = typer.Option(False, "--human-residual/--latent-only",
+                                            help="A human's own xyz pose beside the frozen latent (in and out)."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
         time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget over all resumed runs."),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt."),
@@ -306,7 +308,7 @@ def register(app: typer.Typer) -> None:
 
         torch.set_num_threads(threads)
         space, _, _ = ck.load(checkpoint)
-        fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers)
+        fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual)
         model = SharedForecaster(space, fcfg)
         w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
         cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit)
@@ -321,7 +323,8 @@ def register(app: typer.Typer) -> None:
 
         summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
-                   "--d-model", str(d_model), "--layers", str(layers), "--lr", str(lr), "--seed", str(seed),
+                   "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + [
+                   "--lr", str(lr), "--seed", str(seed),
                    "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
                    ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
         meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),
