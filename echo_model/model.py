@@ -80,11 +80,6 @@ class EchoConfig(WindowConfig):
     # last pose) and the output is blended with the path's forecast by a learned weight per
     # future frame and joint: pred = base + sigmoid(gate) * (echo - base).
     path_gate: bool = False
-    # Per-person linear path (not in the paper): each person's future in its own frame is a fixed
-    # linear filter of its observed motion, ``last + A @ (obs - last)``, A (horizon, observe) shared
-    # by every joint and axis and fitted in closed form (``train.fit_linear_path``). Strong at short
-    # horizons and nearly free; with ``path_gate`` it is blended with the transformer like siMLPe's.
-    linear_path: bool = False
     # Frames (or DCT coefficients) per token: the transformer sees window / patch tokens, each
     # encoding ``patch`` consecutive poses (a lossless regrouping that cuts the attention cost).
     patch: int = 1
@@ -98,8 +93,6 @@ class EchoConfig(WindowConfig):
         if self.patch < 1 or self.window % self.patch or (not self.use_dct and self.observe % self.patch):
             raise ValueError(f"patch={self.patch} must divide the window ({self.window} frames)"
                              + ("" if self.use_dct else f" and observe ({self.observe})"))
-        if self.simlpe_path and self.linear_path:
-            raise ValueError("simlpe_path and linear_path are exclusive: ECHO carries one per-person path")
 
 
 
@@ -228,23 +221,6 @@ class TemporalMLP(nn.Module):
         return x + self.norm(self.fc(x.transpose(1, 2)).transpose(1, 2))
 
 
-class LinearPath(nn.Module):
-    """(N, To, J, 3) poses in a person's own frame -> (N, H, J, 3): ``last + A @ (obs - last)``.
-
-    One (H, To) matrix for every joint and axis: a learned extrapolation filter, zero (= zero
-    velocity) until fitted. It is fitted in closed form, not by gradient steps, so ``A`` is a buffer.
-    """
-
-    def __init__(self, observe: int, horizon: int) -> None:
-        super().__init__()
-        self.observe, self.horizon = observe, horizon
-        self.register_buffer("A", torch.zeros(horizon, observe))
-
-    def forward(self, x: Tensor) -> Tensor:
-        last = x[:, -1:]
-        return last + torch.einsum("ht,ntjc->nhjc", self.A, x - last)
-
-
 class CrossBlock(nn.Module):
     """Pre-norm cross-attention + feed-forward: queries attend to the other person's tokens."""
 
@@ -310,9 +286,7 @@ class EchoModel(nn.Module):
             from echo_model.simlpe import SiMLPeCore
 
             self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
-        if c.linear_path:
-            self.linear = LinearPath(c.observe, c.horizon)
-        if (c.simlpe_path or c.linear_path) and c.path_gate:
+        if c.simlpe_path and c.path_gate:
             self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
 
     def forward(
@@ -332,11 +306,10 @@ class EchoModel(nn.Module):
             x = obs
         last = x[:, :, -1:]  # (B, P, 1, J, 3)
         base = None
-        if c.simlpe_path or c.linear_path:
+        if c.simlpe_path:
             from echo_model.simlpe import residual_forecast
 
-            path = self.simlpe if c.simlpe_path else self.linear
-            base = residual_forecast(path, obs)  # (B, P, H, J, 3) world, each person alone
+            base = residual_forecast(self.simlpe, obs)  # (B, P, H, J, 3) world, each person alone
             if c.person_frame:
                 base = to_frame(base, origin, rot)
             ref = base if not c.path_gate else last.expand(-1, -1, c.horizon, -1, -1)

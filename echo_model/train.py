@@ -317,9 +317,6 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
         _check_windows(vparts, model_cfg)
         val = to_batches(vparts, text_encoder)
     weights = _loss_weights(cfg, model_cfg)
-    linear = getattr(model, "linear", None)
-    if linear is not None and not bool(linear.A.any()):  # a fresh (zero) linear path is fitted, not trained
-        fit_linear_path(linear, data)
 
     if cfg.gate_ramp:
         return _gate_ramp(cfg, model, model_cfg, val)
@@ -456,36 +453,6 @@ def _gate_ramp(cfg: TrainConfig, model, model_cfg, val: Batches | None) -> dict:
     history = [{"epoch": 0, "gate_ramp": [a, b], "val_jpe_mm": jpe}]
     _save(cfg, model, model_cfg, history, elapsed)
     return {"epochs": 0, "history": history, "train_time_s": elapsed, "windows": 0, "completed": True, "out": cfg.out}
-
-
-def fit_linear_path(path, data: Batches, ridge: float = 1e-2) -> None:
-    """Fit ECHO's linear path ``A`` by ridge regression on the training windows, in closed form.
-
-    Rows are every (window, person, joint, axis) whose joint is measured in all observed frames,
-    in that person's own frame: ``fut[h] - last ~ A[h] @ (obs - last)``, each future frame h fitted
-    on the rows measured at h (partial futures count). The least-squares optimum of a small filter
-    is exact in one solve per frame, where gradient steps would only approach it.
-    """
-    from echo_model.model import person_frame, to_frame
-
-    b, p, to, j, _ = data.obs.shape
-    obs = data.obs.reshape(b * p, 1, to, j, 3)
-    origin, rot = person_frame(obs)
-    x = to_frame(obs, origin, rot)[:, 0].double()
-    y = to_frame(data.fut.reshape(b * p, 1, -1, j, 3), origin, rot)[:, 0].double()
-    h = y.shape[1]
-    seen = data.obs_valid.reshape(b * p, to, j).all(1)  # (N, J)
-    last = x[:, -1:]
-    xs = (x - last).permute(0, 2, 3, 1)[seen].reshape(-1, to)  # (rows, To)
-    ys = (y - last).permute(0, 2, 3, 1)[seen].reshape(-1, h)  # (rows, H)
-    ws = data.fut_valid.reshape(b * p, h, j).permute(0, 2, 1)[seen].repeat_interleave(3, 0).double()  # (rows, H)
-    if int(ws.sum(0).min()) < to:
-        raise ValueError(f"linear path: a future frame has {int(ws.sum(0).min())} measured joint tracks, "
-                         f"need at least {to} to fit it")
-    gram = torch.einsum("rh,rt,rs->hts", ws, xs, xs) + ridge * torch.eye(to, dtype=xs.dtype)
-    rhs = torch.einsum("rh,rt,rh->ht", ws, xs, ys)
-    path.A.copy_(torch.linalg.solve(gram, rhs).float())  # (H, To)
-    log.info("linear path fitted on %d joint tracks", len(xs) // 3)
 
 
 def _init_simlpe_path(model, path: str) -> None:

@@ -276,19 +276,3 @@ def test_patched_tokens_keep_shapes_invariance_and_refuse_a_patch_that_does_not_
     with pytest.raises(ValueError, match="own pose encoder"):
         EchoModel(replace(SMALL, patch=3), encoder=PoseEncoder(22, SMALL.d_model))
 
-
-def test_linear_path_is_zero_velocity_until_fitted_and_then_extrapolates_its_filter():
-    cfg = replace(SMALL, linear_path=True, path_gate=True)
-    m = _model(cfg)
-    obs = _skeleton_batch(2)
-    with torch.no_grad():
-        m.path_gate.fill_(-30.0)  # the output is the path alone
-        assert torch.allclose(m(obs)["pred"], obs[:, :, -1:].expand(-1, -1, cfg.horizon, -1, -1), atol=1e-5)
-        # A constant-velocity filter: future frame h = last + (h + 1) * (last - previous)
-        m.linear.A.zero_()
-        m.linear.A[:, -2] = -torch.arange(1, cfg.horizon + 1, dtype=torch.float32)
-        vel = obs[:, :, -1] - obs[:, :, -2]
-        want = obs[:, :, -1:] + torch.arange(1, cfg.horizon + 1).view(1, 1, -1, 1, 1) * vel[:, :, None]
-        assert torch.allclose(m(obs)["pred"], want, atol=1e-4)
-    with pytest.raises(ValueError, match="exclusive"):
-        replace(SMALL, linear_path=True, simlpe_path=True)

@@ -210,28 +210,6 @@ def test_init_path_starts_echo_as_the_trained_simlpe(tmp_path):
               windows=_windows(1))
 
 
-def test_a_fresh_linear_path_is_fitted_in_closed_form_to_the_training_motion(tmp_path):
-    """Walking at constant speed is exactly linear: the fitted filter must forecast it to the mm."""
-    from echo_model.model import LinearPath
-    from echo_model.text import TextEncoder
-    from echo_model.train import fit_linear_path, to_batches
-
-    long_walks = [make_windows([_walking_pair(k, frames=80) for k in range(6)], 15, 45, stride=2)]
-    data = to_batches(long_walks, TextEncoder())
-    path = LinearPath(15, 45)
-    fit_linear_path(path, data)
-    from echo_model.simlpe import residual_forecast
-
-    with torch.no_grad():
-        pred = residual_forecast(path, data.obs)
-    ok = data.fut_valid
-    err = (pred - data.fut).norm(dim=-1)[ok]
-    assert float(err.max()) < 1e-3
-    summary = train(TrainConfig(**{**_cfg(tmp_path).__dict__, "epochs": 1,
-                                   "model_config": dict(TINY, linear_path=True, path_gate=True)}), windows=long_walks)
-    assert bool(ckpt_io.load(summary["out"]).build().linear.A.any())  # fitted before the first step
-
-
 def test_gate_ramp_is_the_grid_point_with_the_lowest_val_error_and_is_written_to_the_checkpoint(tmp_path):
     from echo_model.text import TextEncoder
     from echo_model.train import RAMP_OFFSETS, RAMP_SLOPES, choose_gate_ramp, masked_jpe_mm, to_batches
