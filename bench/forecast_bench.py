@@ -1,5 +1,8 @@
 """Forecast speed: ECHO (one shot) vs siMLPe and an autoregressive GRU of similar size, same run.
 
+ECHO and siMLPe are timed twice: eager torch, and exported to ONNX Runtime (``*_ort`` rows), the
+runtime the forecast service uses on CPU.
+
 Measures, on CPU for each of ``--threads`` (default 1,2):
 - latency of one dyad (batch 1): p50 / p99 / mean over ``--iters`` calls;
 - throughput for batches of 8 and 32 dyads (dyads per second);
@@ -37,8 +40,25 @@ def _obs(b: int, seed: int = 0) -> torch.Tensor:
     return x
 
 
+class OrtCall:
+    """A network exported to ONNX Runtime (the forecast service's CPU default), called like the torch one."""
+
+    def __init__(self, model, kind: str, threads: int) -> None:
+        from echo_model.forecaster import OnnxRuntimeModel
+
+        self.runtime = OnnxRuntimeModel(model, kind, 15, 22, threads=threads)
+
+    def __call__(self, obs, emb, has):
+        b = obs.shape[0]
+        e = emb.numpy() if emb is not None else np.zeros((b, 384), np.float32)
+        h = has.numpy() if has is not None else np.zeros(b, bool)
+        return self.runtime(obs.numpy(), e, h)
+
+
 def _infer(model):
     """The inference call: ECHO skips its training-only individual decode, as the Forecaster does."""
+    if isinstance(model, OrtCall):
+        return model
     if isinstance(model, EchoModel):
         return lambda obs, emb, has: model(obs, emb, has, need_ind=False)
     return model
@@ -117,6 +137,7 @@ def main() -> None:
     simlpe, simlpe_src = _load(ckpt_io.DEFAULT_SIMLPE, SiMLPe(SiMLPeConfig()))
     ar = AutoregressiveBaseline(ARConfig()).eval()
     models = {"echo": (echo, True), "simlpe": (simlpe, False), "autoregressive": (ar, False)}
+    exported = {"echo": (echo, "echo"), "simlpe": (simlpe, "simlpe")}  # also timed in ONNX Runtime
 
     rows: dict[str, dict] = {}
     steps_per_epoch = -(-args.epoch_windows // args.batch_size)
@@ -133,12 +154,24 @@ def main() -> None:
                 step = train_step_ms(m, args.train_steps, args.batch_size, text)
                 row.update(train_step_ms=step, train_epoch_s=step * steps_per_epoch / 1000)
             rows[f"{name}@{n_threads}"] = row
+        for name, (m, kind) in exported.items():
+            ort_call = OrtCall(m, kind, n_threads)
+            text = models[name][1]
+            rows[f"{name}_ort@{n_threads}"] = {
+                "model": f"{name}_ort", "threads": n_threads, "params": count_parameters(m),
+                "latency_ms": latency_ms(ort_call, args.iters, text),
+                "throughput_dyads_per_s": {"8": throughput(ort_call, 8, args.seconds, text),
+                                           "32": throughput(ort_call, 32, args.seconds, text)},
+            }
     ratios = {}
     for t in threads:
         e, s_, a = rows[f"echo@{t}"], rows[f"simlpe@{t}"], rows[f"autoregressive@{t}"]
         ratios[f"latency_p50_echo_over_simlpe@{t}"] = e["latency_ms"]["p50"] / s_["latency_ms"]["p50"]
         ratios[f"latency_p50_ar_over_echo@{t}"] = a["latency_ms"]["p50"] / e["latency_ms"]["p50"]
         ratios[f"throughput32_echo_over_ar@{t}"] = e["throughput_dyads_per_s"]["32"] / a["throughput_dyads_per_s"]["32"]
+        eo, so = rows[f"echo_ort@{t}"], rows[f"simlpe_ort@{t}"]
+        ratios[f"latency_p50_echo_ort_over_simlpe_ort@{t}"] = eo["latency_ms"]["p50"] / so["latency_ms"]["p50"]
+        ratios[f"latency_p50_echo_torch_over_ort@{t}"] = e["latency_ms"]["p50"] / eo["latency_ms"]["p50"]
     print(f"CPU {platform.processor() or platform.machine()}, torch {torch.__version__}, load average "
           f"{os.getloadavg()[0]:.1f}; ECHO: {echo_src}; siMLPe: {simlpe_src}; epoch = {args.epoch_windows} windows / "
           f"batch {args.batch_size}")

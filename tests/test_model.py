@@ -261,10 +261,13 @@ def test_path_gate_blends_the_plain_echo_and_the_simlpe_path():
         assert torch.allclose(gated(obs)["pred"], e, atol=1e-5)
 
 
-def test_patched_tokens_keep_shapes_invariance_and_refuse_a_patch_that_does_not_divide():
-    for use_dct in (True, False):
-        m = _model(replace(SMALL, use_dct=use_dct, patch=3))
-        assert m.time_emb.shape[0] == SMALL.window // 3
+def test_fewer_tokens_keep_shapes_invariance_and_refuse_what_does_not_fit():
+    """patch (several poses per token) and dct_keep (only the lowest DCT coefficients) cut the tokens."""
+    for cfg, tokens in ((replace(SMALL, use_dct=True, patch=3), SMALL.window // 3),
+                        (replace(SMALL, use_dct=False, patch=3), SMALL.window // 3),
+                        (replace(SMALL, use_dct=True, dct_keep=20), 20)):
+        m = _model(cfg)
+        assert m.time_emb.shape[0] == tokens
         obs = _skeleton_batch(2)
         rot, shift = _rot_y(0.7), torch.tensor([0.4, 0.0, -1.1])
         with torch.no_grad():
@@ -275,4 +278,12 @@ def test_patched_tokens_keep_shapes_invariance_and_refuse_a_patch_that_does_not_
         replace(SMALL, use_dct=False, patch=4)
     with pytest.raises(ValueError, match="own pose encoder"):
         EchoModel(replace(SMALL, patch=3), encoder=PoseEncoder(22, SMALL.d_model))
+    with pytest.raises(ValueError, match="dct_keep=20 needs use_dct"):
+        replace(SMALL, use_dct=False, dct_keep=20)
+    # Keeping every coefficient is the plain DCT model, weight for weight.
+    full, kept = _model(replace(SMALL, use_dct=True)), EchoModel(replace(SMALL, use_dct=True, dct_keep=SMALL.window)).eval()
+    kept.load_state_dict(full.state_dict())
+    obs = _skeleton_batch(2)
+    with torch.no_grad():
+        assert torch.allclose(full(obs)["pred"], kept(obs)["pred"], atol=1e-5)
 
