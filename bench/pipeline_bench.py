@@ -204,6 +204,8 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     res = {"seconds": args.seconds}
     for kind in ("skeleton", "forecast", "target", "command"):
         res[f"capture_to_{kind}"] = summary([(t - c) / 1e6 for c, t in snap[kind].items()])
+    for a, b in (("forecast", "target"), ("target", "command")):  # one service's share, per input
+        res[f"{a}_to_{b}"] = summary([(t - snap[a][c]) / 1e6 for c, t in snap[b].items() if c in snap[a]])
     res["inputs"] = len(snap["skeleton"])
     res["bare_zenoh_hop"] = summary(json.loads(hop_out.read_text()) if hop_out.exists() else [])
     res["in_process_chain"] = in_process_chain(profile, args.seconds)
@@ -372,6 +374,9 @@ def main() -> int:
         s = p1[k]
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
               f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
+    for k in ("forecast_to_target", "target_to_command"):
+        s = p1[k]
+        print(f"  {k:<20} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6}")
     for name, st in p1["in_process_chain"]["stages"].items():
         print(f"  in-process {name:<11} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
     chain, cmd = p1["in_process_chain"], p1["capture_to_command"]

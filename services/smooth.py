@@ -2,13 +2,14 @@
 
 A thin process around :class:`echo_model.robots.smoothing.JointSmoother`. Why it does not use
 the runtime's event loop for the control cycle: that loop multiplexes handlers and timers and
-would add their latency to the command stream. Targets are decoded on zenoh's thread into a
-one-slot mailbox (only the newest target matters) that wakes the control loop, which runs on
-``time.perf_counter`` slots of one period each:
+would add their latency to the command stream. Cycles run one at a time under a lock
+(``_Controller``), on ``time.perf_counter`` slots of one period each:
 
-* a cycle runs at its slot, or **as soon as a target arrives** (planned for the next slot and
-  published at once, ``stamp_ns`` = when sent): the capture → command latency carries no wait for
-  the tick, and the smoother still advances exactly one ``dt`` per slot (one command per slot);
+* a cycle runs at its slot on the main thread's tick loop, or **as soon as a target arrives**, on
+  zenoh's callback thread that decoded it (planned for the next slot and published at once,
+  ``stamp_ns`` = when sent): the capture → command latency carries no wait for the tick and no
+  hand-off to another thread, and the smoother still advances exactly one ``dt`` per slot (one
+  command per slot);
 * a cycle that starts more than one period after its slot is an overrun (counted); the
   schedule restarts from now instead of bursting to catch up.
 
@@ -150,15 +151,15 @@ def run(profile: Profile, name: str = "smooth", duration_s: float | None = None)
     svc.start()
     svc.log.info("robot %s: %d joints at %.0f Hz, stale after %.0f ms, latency %.0f ms", robot, len(joint_names),
                  cfg.rate_hz, cfg.stale_after_ms, cfg.latency_ms)
-    targets, states = TargetMailbox(), TargetMailbox()
+    states = TargetMailbox()
     target_key = keys.robot_target(svc.ns, robot)
     command_key = keys.robot_command(svc.ns, robot)
     svc.subscribe(keys.robot_state(svc.ns, robot), states.put, inline=True)
     seq = start_from_robot(svc, smoother, states, command_key, cfg.state_wait_ms / 1e3)
-    svc.subscribe(target_key, targets.put, inline=True)
-    publisher = svc.publisher(command_key)
+    control = _Controller(svc, smoother, states, robot, svc.publisher(command_key), target_key, seq)
+    svc.subscribe(target_key, control.on_target, inline=True)
     try:
-        _control_loop(svc, smoother, targets, states, robot, joint_names, publisher, target_key, duration_s, seq)
+        _control_loop(svc, control, duration_s)
     finally:
         svc.close()
 
@@ -245,62 +246,87 @@ class _CommandRing:
         return self._by_seq.get(seq, self.last)
 
 
-def _control_loop(svc: Any, smoother: Any, targets: TargetMailbox, states: TargetMailbox, robot: str,
-                  joint_names: list[str], publisher: Any, target_key: str, duration_s: float | None,
-                  seq: int = 0) -> None:
-    from protocol.codec import encode
-    from protocol.errors import ProtocolError
+class _Controller:
+    """One robot's control cycles, one at a time under a lock: the tick loop runs each slot's
+    cycle, and zenoh's callback thread runs one the moment a target arrives. Why not hand the
+    target to the loop thread: on a loaded machine that second wake-up shows in the p99 (target
+    over zenoh → command done, 30 Hz, load 3-4: p99 6.0-6.7 ms with a hand-off, 5.2-6.0 inline;
+    bench/pipeline_bench.py target_to_command p99 6.7/7.5 ms before, 6.2/5.9 after)."""
 
-    period = smoother.dt
-    state = _Loop(seq=seq, synced=dict.fromkeys(smoother.counters, 0), last_sync=time.perf_counter())
-    logged: set[str] = set()
-    bounds32 = float32_bounds(smoother.limits.lower, smoother.limits.upper)
-    ring = _CommandRing()
-    faulted = False
-    start = time.perf_counter()
-    end = None if duration_s is None else start + duration_s
-    slot = start
-    while not svc.stopping:
-        target = targets.wait(slot - time.perf_counter())
-        woke = time.perf_counter()
-        if end is not None and woke >= end:
-            break
-        if target is None and woke < slot:
-            continue  # woken early with nothing to do
-        if target is None:
-            late = woke - slot
-            svc.stats.latency("wake_late", late * 1e3)
-            if late > period:  # missed at least one slot: count, restart the schedule from now
-                state.overruns += 1
-                svc.stats.count("overruns")
-                slot = woke
-        # The command is for `slot` (now, or up to one period ahead when a target woke us).
+    def __init__(self, svc: Any, smoother: Any, states: TargetMailbox, robot: str, publisher: Any,
+                 target_key: str, seq: int = 0) -> None:
+        self.svc, self.smoother, self.states, self.robot = svc, smoother, states, robot
+        self.publisher, self.target_key = publisher, target_key
+        self.joint_names = list(smoother.limits.joint_names)
+        self.period = smoother.dt
+        self.state = _Loop(seq=seq, synced=dict.fromkeys(smoother.counters, 0), last_sync=time.perf_counter())
+        self.bounds32 = float32_bounds(smoother.limits.lower, smoother.limits.upper)
+        self.ring = _CommandRing()
+        self.logged: set[str] = set()
+        self.faulted = False
+        self.closed = False
+        self.slot = time.perf_counter()  # when the next cycle is due
+        self._lock = threading.Lock()
+
+    def on_target(self, target: Any) -> None:
+        """zenoh's thread: plan the next slot's cycle with this target and publish it now. When
+        that slot's command is out already (targets faster than the control rate), the target is
+        only adopted and the next tick uses it: commands never run ahead of their slots."""
+        with self._lock:
+            if self.closed:
+                return
+            woke = time.perf_counter()
+            if self.slot - woke > self.period:
+                self._offer(target, time.time_ns())
+            else:
+                self._cycle(target, woke)
+
+    def tick(self) -> float:
+        """The loop thread: run the due slot's cycle (unless a target already took it); returns
+        when the next one is due. A cycle more than one period late is an overrun: the schedule
+        restarts from now instead of bursting to catch up."""
+        with self._lock:
+            woke = time.perf_counter()
+            if woke >= self.slot:
+                late = woke - self.slot
+                self.svc.stats.latency("wake_late", late * 1e3)
+                if late > self.period:
+                    self.state.overruns += 1
+                    self.svc.stats.count("overruns")
+                    self.slot = woke
+                self._cycle(None, woke)
+            return self.slot
+
+    def close(self) -> None:
+        with self._lock:
+            self.closed = True
+            _sync_counters(self.svc, self.smoother, self.state)
+        self.svc.log.info("control loop ended at seq %d (%d overruns); counters %s", self.state.seq,
+                          self.state.overruns, {k: v for k, v in self.smoother.counters.items() if v})
+
+    def _cycle(self, target: Any | None, woke: float) -> None:
+        """One smoother step for ``self.slot`` (now, or up to one period ahead when a target
+        came early) and its JointCommand; the lock is held."""
+        from protocol.codec import encode
+
+        svc, smoother = self.svc, self.smoother
         now_ns = time.time_ns()
-        slot_ns = now_ns + max(0, int((slot - woke) * 1e9))
-        if target is not None and not smoother.offer(target, now_ns):
-            _log_rejection(svc, smoother, target_key, logged)
-        measured = states.take()
-        if measured is not None:
-            try:
-                err = smoother.observe(state_positions(measured, joint_names), ring.get(measured.command_seq), now_ns)
-                svc.stats.latency("tracking_error_mrad", float(err.max()) * 1e3)
-            except ProtocolError as exc:
-                svc.stats.count("state_rejected")
-                if "state" not in logged:
-                    logged.add("state")
-                    svc.log.warning("robot state not usable: %s (further ones counted as state_rejected)", exc)
+        slot_ns = now_ns + max(0, int((self.slot - woke) * 1e9))
+        if target is not None:
+            self._offer(target, now_ns)
+        self._observe(now_ns)
         cmd = smoother.update(None, slot_ns)
-        if cmd.fault and not faulted:
+        if cmd.fault and not self.faulted:
             svc.stats.count("tracking_faults")
             svc.log.warning("tracking-error watchdog: braking to a stop; joints over the bound: %s",
                             ", ".join(f"{k} {v:.3f}" for k, v in smoother.last_fault.items()))
-        faulted = cmd.fault
-        state.seq += 1
+        self.faulted = cmd.fault
+        self.state.seq += 1
         # Stamped when sent, not with its slot: the robot applies a command on arrival, so the send
         # time is what capture -> command latency is about.
-        msg = to_command(cmd, robot, joint_names, state.seq, time.time_ns(), bounds32)
-        publisher.put(encode(msg))
-        ring.add(state.seq, msg.positions)
+        msg = to_command(cmd, self.robot, self.joint_names, self.state.seq, time.time_ns(), self.bounds32)
+        self.publisher.put(encode(msg))
+        self.ring.add(self.state.seq, msg.positions)
         sent_ns = time.time_ns()
         svc.stats.count("published.command")
         svc.stats.count("cycles")
@@ -308,13 +334,46 @@ def _control_loop(svc: Any, smoother: Any, targets: TargetMailbox, states: Targe
             svc.stats.latency("capture_to_command", (sent_ns - cmd.input_capture_time_ns) / 1e6)
         done = time.perf_counter()
         svc.stats.latency("cycle", (done - woke) * 1e3)
-        if done - state.last_sync >= STATS_SYNC_S:
-            _sync_counters(svc, smoother, targets, state)
-            state.last_sync = done
-        slot += period
-    _sync_counters(svc, smoother, targets, state)
-    svc.log.info("control loop ended at seq %d (%d overruns); counters %s", state.seq, state.overruns,
-                 {k: v for k, v in smoother.counters.items() if v})
+        if done - self.state.last_sync >= STATS_SYNC_S:
+            _sync_counters(svc, smoother, self.state)
+            self.state.last_sync = done
+        self.slot += self.period
+
+    def _offer(self, target: Any, now_ns: int) -> None:
+        if not self.smoother.offer(target, now_ns):
+            _log_rejection(self.svc, self.smoother, self.target_key, self.logged)
+
+    def _observe(self, now_ns: int) -> None:
+        """The newest measured state, if any, into the tracking-error watchdog."""
+        from protocol.errors import ProtocolError
+
+        measured = self.states.take()
+        if measured is None:
+            return
+        try:
+            err = self.smoother.observe(state_positions(measured, self.joint_names),
+                                        self.ring.get(measured.command_seq), now_ns)
+            self.svc.stats.latency("tracking_error_mrad", float(err.max()) * 1e3)
+        except ProtocolError as exc:
+            self.svc.stats.count("state_rejected")
+            if "state" not in self.logged:
+                self.logged.add("state")
+                self.svc.log.warning("robot state not usable: %s (further ones counted as state_rejected)", exc)
+
+
+def _control_loop(svc: Any, control: _Controller, duration_s: float | None) -> None:
+    """Tick ``control`` at its slots (``time.perf_counter``) until stopped or ``duration_s``."""
+    end = None if duration_s is None else time.perf_counter() + duration_s
+    try:
+        while not svc.stopping:
+            if end is not None and time.perf_counter() >= end:
+                break
+            due = control.tick()
+            if end is not None:
+                due = min(due, end)
+            time.sleep(max(0.0, due - time.perf_counter()))
+    finally:
+        control.close()
 
 
 def _log_rejection(svc: Any, smoother: Any, key: str, logged: set[str]) -> None:
@@ -328,10 +387,9 @@ def _log_rejection(svc: Any, smoother: Any, key: str, logged: set[str]) -> None:
                     "target_rejected.%s (not logged again)", key, exc.reason, exc.detail, exc.reason)
 
 
-def _sync_counters(svc: Any, smoother: Any, mailbox: TargetMailbox, state: _Loop) -> None:
+def _sync_counters(svc: Any, smoother: Any, state: _Loop) -> None:
     """Add the smoother's counter increments since the last sync to the service stats."""
     current = smoother.counters
-    current["coalesced"] = mailbox.coalesced
     for name, value in current.items():
         delta = value - state.synced.get(name, 0)
         if delta and name not in ("cycles", "tracking_faults"):
