@@ -37,7 +37,6 @@ from helpers import REPO_ROOT, unique_namespace  # noqa: E402
 
 SECURE_PROFILE = REPO_ROOT / "deploy" / "secure" / "lab.yaml"
 ROUTER_IP = "10.77.0.1"
-HOSTS = ("hub", "sensors", "robot")
 LINKED = {"sensors": 1, "robot": 2}  # host -> subnet 10.77.<n>.0/24 to the hub
 # Short lease and retry so a cut is detected (and healed) in about a second, not ~10 s.
 FAST_RECOVERY = {
@@ -67,12 +66,15 @@ def _ip(*args: str) -> None:
 
 
 class NetnsLab:
-    """Three namespaces wired as a star around ``hub``; ``close()`` removes everything."""
+    """Namespaces wired as a star around ``hub`` (``linked``: host -> its subnet number; default
+    the secure lab's three hosts); ``close()`` removes everything."""
 
-    def __init__(self) -> None:
+    def __init__(self, linked: dict[str, int] = LINKED) -> None:
         tag = uuid.uuid4().hex[:6]
-        self.ns = {h: f"echo{tag}{h[:3]}" for h in HOSTS}
-        self.veth = {h: (f"eh{tag}{n}", f"ex{tag}{n}") for h, n in LINKED.items()}  # (hub side, host side)
+        self.linked = dict(linked)
+        self.hosts = ("hub", *self.linked)
+        self.ns = {h: f"echo{tag}{h[:3]}" for h in self.hosts}
+        self.veth = {h: (f"eh{tag}{n}", f"ex{tag}{n}") for h, n in self.linked.items()}  # (hub side, host side)
         self._made: list[str] = []
 
     def __enter__(self) -> "NetnsLab":
@@ -87,12 +89,12 @@ class NetnsLab:
         self.close()
 
     def up(self) -> None:
-        for h in HOSTS:
+        for h in self.hosts:
             _ip("netns", "add", self.ns[h])
             self._made.append(self.ns[h])
             _ip("-n", self.ns[h], "link", "set", "lo", "up")
         _ip("-n", self.ns["hub"], "addr", "add", f"{ROUTER_IP}/32", "dev", "lo")
-        for h, n in LINKED.items():
+        for h, n in self.linked.items():
             hub_side, host_side = self.veth[h]
             _ip("link", "add", hub_side, "type", "veth", "peer", "name", host_side)
             _ip("link", "set", hub_side, "netns", self.ns["hub"])
@@ -111,7 +113,7 @@ class NetnsLab:
         """
         _ip("-n", self.ns["hub"], "link", "set", self.veth[host][0], "up" if up else "down")
         if up:
-            _ip("-n", self.ns[host], "route", "replace", "default", "via", f"10.77.{LINKED[host]}.1")
+            _ip("-n", self.ns[host], "route", "replace", "default", "via", f"10.77.{self.linked[host]}.1")
 
     def wrap(self, host: str, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", self.ns[host], *argv]
@@ -154,12 +156,13 @@ def lab_overrides(namespace: str, out: Path, echo_ckpt: Path, retarget_ckpt: Pat
     return sets
 
 
-def launch_lab(lab: NetnsLab, directory: Path, overrides: list[str], secrets_dir: Path) -> dict[str, Launched]:
+def launch_lab(lab: NetnsLab, directory: Path, overrides: list[str], secrets_dir: Path,
+               profile: Path = SECURE_PROFILE) -> dict[str, Launched]:
     env = dict(os.environ, PYTHONUNBUFFERED="1", ECHO_HRI_SECRETS=str(secrets_dir),
                PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
     out: dict[str, Launched] = {}
-    for host in HOSTS:  # the hub (router) first; clients retry until it listens
-        argv = [sys.executable, "-c", "from services.cli import main; main()", "launch", str(SECURE_PROFILE),
+    for host in lab.hosts:  # the hub (router) first; clients retry until it listens
+        argv = [sys.executable, "-c", "from services.cli import main; main()", "launch", str(profile),
                 "--host", host]
         for o in overrides:
             argv += ["--set", o]
