@@ -10,6 +10,7 @@ import pytest
 
 from helpers import Probe, spawn_service, wait_until, write_profile
 from protocol import keys
+from protocol.codec import encode
 from protocol.messages import JointCommand
 from services.ros2 import wire
 
@@ -121,9 +122,12 @@ def test_bridge_publishes_keyed_hashed_cdr_with_attachments_and_tokens(tmp_path,
         pos = np.linspace(-0.1, 0.1, len(names)).astype(np.float32)
         vel = np.full(len(names), 0.01, np.float32)
         command_key = keys.robot_command(namespace, "tiago_dual")
+        command_pub = probe.session.declare_publisher(command_key)
+        # The graph tokens can be up before the bridge's command subscription has a route: wait for it.
+        wait_until(lambda: command_pub.matching_status.matching, 10, what="route to the bridge's command subscriber")
         for seq in (1, 2, 3):
-            probe.put(command_key, JointCommand("tiago_dual", names, pos * seq, vel, np.zeros_like(pos),
-                                                time.time_ns(), time.time_ns() - 20_000_000, seq))
+            command_pub.put(encode(JointCommand("tiago_dual", names, pos * seq, vel, np.zeros_like(pos),
+                                                time.time_ns(), time.time_ns() - 20_000_000, seq)))
             wait_until(lambda: len(got) >= seq * len(groups), 10, what=f"trajectories for command {seq}")
         by_key: dict[str, list] = {}
         for key, payload, att in got:
