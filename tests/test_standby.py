@@ -49,9 +49,13 @@ def test_killing_the_active_forecaster_hands_over_to_the_standby(tmp_path, names
         # 300 ms (the standby takes over within 200 ms); a machine that already stalls the stream
         # longer before the kill is judged against that. A cold restart takes seconds.
         assert gap <= max(0.3, 2 * base), (gap, base)
-        assert "this standby takes over" in procs["standby"].log()
-        tokens = probe.alive_tokens(health)
-        assert keys.health(namespace, "forecast") in tokens and keys.health(namespace, "forecast_standby") not in tokens
+        wait_until(lambda: "this standby takes over" in procs["standby"].log(), 10, what="the standby's takeover line")
+
+        def renamed() -> bool:  # the token swap reaches the router on its own schedule, not with the forecasts
+            tokens = probe.alive_tokens(health)
+            return keys.health(namespace, "forecast") in tokens and keys.health(namespace, "forecast_standby") not in tokens
+
+        wait_until(renamed, 10, what="the standby's health token renamed to the active one")
 
         # The old active worker, started again, finds the token held and becomes the standby.
         procs["forecast"].stop()
