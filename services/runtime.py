@@ -316,8 +316,14 @@ class Service:
         info = self.session.info
         while not (list(info.routers_zid()) or list(info.peers_zid())) and time.monotonic() < deadline:
             time.sleep(0.02)
-        replies = self.session.liveliness().get(keys.health(self.ns, name), timeout=timeout_s)
-        return any(r.ok is not None for r in replies)
+        # Right after the link is up the router's declarations may still be on their way, and a query
+        # can come back empty for a token that exists: ask again before answering "nobody".
+        for _ in range(3):
+            replies = self.session.liveliness().get(keys.health(self.ns, name), timeout=timeout_s)
+            if any(r.ok is not None for r in replies):
+                return True
+            time.sleep(0.2)
+        return False
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.log.info("signal %s: stopping", signal.Signals(signum).name)

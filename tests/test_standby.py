@@ -62,8 +62,11 @@ def test_killing_the_active_forecaster_hands_over_to_the_standby(tmp_path, names
         again = tmp_path / "again"
         again.mkdir()
         procs["forecast"] = spawn_service("forecast", profile, again)
-        wait_until(lambda: keys.health(namespace, "forecast_standby") in probe.alive_tokens(health)
-                   or not procs["forecast"].alive(), 90, what="restarted worker as standby")
+        try:
+            wait_until(lambda: keys.health(namespace, "forecast_standby") in probe.alive_tokens(health)
+                       or not procs["forecast"].alive(), 90, what="restarted worker as standby")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}\nrestarted worker's log:\n{procs['forecast'].log()[-3000:]}") from None
         assert "hot standby for forecast" in procs["forecast"].log()
         n = len(fc)
         wait_until(lambda: len(fc) > n + 30, 30, what="forecasts go on")
