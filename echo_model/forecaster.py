@@ -13,9 +13,7 @@ as the forward branches on it) in ONNX Runtime; the export is checked against to
 
 from __future__ import annotations
 
-import io
 import logging
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -45,23 +43,14 @@ class OnnxRuntimeModel:
     """The network in ONNX Runtime: one exported graph per person count (1, 2), batch dynamic."""
 
     def __init__(self, model: torch.nn.Module, kind: str, observe: int, joints: int, threads: int = 1) -> None:
-        import onnxruntime as ort
+        from echo_model.onnx import session
 
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = opts.inter_op_num_threads = max(1, threads)
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        wrapped = _Wrapped(model, kind).eval()
+        wrapped = _Wrapped(model, kind)
         self.sessions = {}
-        for p in (1, 2):
-            buf = io.BytesIO()
+        for p in (1, 2):  # the trace fixes the branches on person count: one graph each
             args = (torch.zeros(2, p, observe, joints, 3), torch.zeros(2, TEXT_DIM), torch.ones(2, dtype=torch.bool))
-            with warnings.catch_warnings():  # the trace fixes the branches on person count: one graph each
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                warnings.simplefilter("ignore", DeprecationWarning)
-                torch.onnx.export(wrapped, args, buf, input_names=["x", "emb", "has"], output_names=["pred"],
-                                  dynamic_axes={"x": {0: "b"}, "emb": {0: "b"}, "has": {0: "b"}, "pred": {0: "b"}},
-                                  opset_version=17, dynamo=False)
-            sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+            sess = session(wrapped, args, ["x", "emb", "has"], ["pred"],
+                           {"x": {0: "b"}, "emb": {0: "b"}, "has": {0: "b"}, "pred": {0: "b"}}, threads)
             self.sessions[p] = (sess, {i.name for i in sess.get_inputs()})  # unused inputs are pruned
 
     def __call__(self, x: np.ndarray, emb: np.ndarray, has: np.ndarray) -> np.ndarray:

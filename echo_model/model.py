@@ -286,8 +286,8 @@ class EchoModel(nn.Module):
             from echo_model.simlpe import SiMLPeCore
 
             self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
-        if c.simlpe_path and c.path_gate:
-            self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
+            if c.path_gate:
+                self.path_gate = nn.Parameter(torch.zeros(c.horizon, c.num_joints, 1))
 
     def forward(
         self, obs: Tensor, text_emb: Tensor | None = None, has_text: Tensor | None = None, need_ind: bool = True
@@ -385,7 +385,6 @@ class EchoModel(nn.Module):
         if c.residual_last_pose:
             out = out + ref
         return out
-
 
     def _unpatch(self, x: Tensor) -> Tensor:
         """(B, P, n, patch * J, 3) decoded tokens -> (B, P, n * patch, J, 3) poses."""

@@ -255,18 +255,29 @@ def _texts_for(batch_idx: Tensor, data: Batches, drop: float, gen: torch.Generat
 @torch.no_grad()
 def masked_jpe_mm(model, data: Batches, device: str, batch_size: int = 256) -> float:
     """Mean per-joint error (mm) over all valid future joints: the validation number."""
+    return _masked_jpe_mm(_val_predictions(model, data, device, batch_size), data)
+
+
+def _masked_jpe_mm(pred: Tensor, data: Batches) -> float:
+    err = (pred - data.fut).norm(dim=-1)
+    v = data.fut_valid
+    return 1000.0 * float(err[v].sum()) / max(int(v.sum()), 1)
+
+
+def _val_predictions(model, data: Batches, device: str, batch_size: int = 256) -> Tensor:
+    """The model's forecasts of every window of ``data`` (no text dropout); leaves it in train mode."""
+    from echo_model.model import EchoModel
+
+    kw = {"need_ind": False} if isinstance(model, EchoModel) else {}
     model.eval()
-    total, count = 0.0, 0
-    for start in range(0, len(data), batch_size):
-        sl = torch.arange(start, min(start + batch_size, len(data)))
-        emb, has = _texts_for(sl, data, 0.0, None)
-        out = model(data.obs[sl].to(device), emb.to(device), has.to(device))["pred"].cpu()
-        err = (out - data.fut[sl]).norm(dim=-1)
-        v = data.fut_valid[sl]
-        total += float(err[v].sum())
-        count += int(v.sum())
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(data), batch_size):
+            sl = torch.arange(start, min(start + batch_size, len(data)))
+            emb, has = _texts_for(sl, data, 0.0, None)
+            out.append(model(data.obs[sl].to(device), emb.to(device), has.to(device), **kw)["pred"].cpu())
     model.train()
-    return 1000.0 * total / max(count, 1)
+    return torch.cat(out)
 
 
 def _loss_weights(cfg: TrainConfig, model_cfg) -> LossWeights:
@@ -308,18 +319,18 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
     model.to(cfg.device).train()
 
     text_encoder = text_encoder or TextEncoder()
-    parts = windows if windows is not None else load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
-    _check_windows(parts, model_cfg)
-    data = to_batches(parts, text_encoder, paraphrases=cfg.paraphrases)
     val = None
     if val_windows is not None or cfg.val_data:
         vparts = val_windows if val_windows is not None else load_windows(cfg.val_data, model_cfg.observe, model_cfg.horizon, 1, 1)
         _check_windows(vparts, model_cfg)
         val = to_batches(vparts, text_encoder)
+    if cfg.gate_ramp:  # chosen on val alone: the training windows are not loaded
+        return _gate_ramp(cfg, model, model_cfg, val)
+    parts = windows if windows is not None else load_windows(cfg.data, model_cfg.observe, model_cfg.horizon, cfg.stride, cfg.min_future)
+    _check_windows(parts, model_cfg)
+    data = to_batches(parts, text_encoder, paraphrases=cfg.paraphrases)
     weights = _loss_weights(cfg, model_cfg)
 
-    if cfg.gate_ramp:
-        return _gate_ramp(cfg, model, model_cfg, val)
     ema = copy.deepcopy(model).eval() if cfg.ema > 0 else None
     opt = torch.optim.AdamW(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg.warmup_epochs, cfg.decay))
@@ -419,25 +430,17 @@ def choose_gate_ramp(model, val: Batches, device: str = "cpu") -> tuple[float, f
         base = _val_predictions(model, val, device)
         gate.copy_(saved)
     h = net.shape[2]
-    frac = torch.arange(1, h + 1, dtype=torch.float32) / h
-    v = val.fut_valid
     best = (float("inf"), 0.0, 0.0)
     for a in RAMP_OFFSETS:
         for b in RAMP_SLOPES:
-            w = torch.sigmoid(a + b * frac).view(1, 1, h, 1, 1)
-            err = (base + w * (net - base) - val.fut).norm(dim=-1)
-            best = min(best, (1000.0 * float(err[v].sum()) / max(int(v.sum()), 1), a, b))
+            w = torch.sigmoid(ramp_logits(a, b, h)).view(1, 1, h, 1, 1)
+            best = min(best, (_masked_jpe_mm(base + w * (net - base), val), a, b))
     return best[1], best[2], best[0]
 
 
-def _val_predictions(model, data: Batches, device: str, batch_size: int = 256) -> Tensor:
-    model.eval()
-    out = []
-    for start in range(0, len(data), batch_size):
-        sl = torch.arange(start, min(start + batch_size, len(data)))
-        emb, has = _texts_for(sl, data, 0.0, None)
-        out.append(model(data.obs[sl].to(device), emb.to(device), has.to(device), need_ind=False)["pred"].cpu())
-    return torch.cat(out)
+def ramp_logits(a: float, b: float, horizon: int) -> Tensor:
+    """(horizon,) gate logits ``a + b * (h + 1) / horizon``."""
+    return a + b * torch.arange(1, horizon + 1, dtype=torch.float32) / horizon
 
 
 def _gate_ramp(cfg: TrainConfig, model, model_cfg, val: Batches | None) -> dict:
@@ -447,7 +450,7 @@ def _gate_ramp(cfg: TrainConfig, model, model_cfg, val: Batches | None) -> dict:
     a, b, jpe = choose_gate_ramp(model, val, cfg.device)
     h = model_cfg.horizon
     with torch.no_grad():
-        model.path_gate.copy_((a + b * torch.arange(1, h + 1, dtype=torch.float32) / h).view(h, 1, 1).expand_as(model.path_gate))
+        model.path_gate.copy_(ramp_logits(a, b, h).view(h, 1, 1).expand_as(model.path_gate))
     elapsed = time.perf_counter() - t0
     log.info("gate ramp a=%+.1f b=%.0f: val JPE %.1f mm (%d x %d grid)", a, b, jpe, len(RAMP_OFFSETS), len(RAMP_SLOPES))
     history = [{"epoch": 0, "gate_ramp": [a, b], "val_jpe_mm": jpe}]

@@ -9,9 +9,7 @@ many small tensors) and the two MLPs with their normalisation run as one ONNX Ru
 
 from __future__ import annotations
 
-import io
 import logging
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,18 +146,10 @@ class OnnxRuntimeHead:
     """:class:`_RobotHead` as one ONNX Runtime graph (batch dynamic), on one thread by default."""
 
     def __init__(self, model: SharedSpace, robot: str, threads: int = 1) -> None:
-        import onnxruntime as ort
+        from echo_model.onnx import session
 
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = opts.inter_op_num_threads = max(1, threads)
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        buf = io.BytesIO()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(_RobotHead(model, robot).eval(), (torch.zeros(2, model.config.human_dim),), buf,
-                              input_names=["feats"], output_names=["q"],
-                              dynamic_axes={"feats": {0: "n"}, "q": {0: "n"}}, opset_version=17, dynamo=False)
-        self.session = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+        self.session = session(_RobotHead(model, robot), (torch.zeros(2, model.config.human_dim),), ["feats"], ["q"],
+                               {"feats": {0: "n"}, "q": {0: "n"}}, threads)
 
     def __call__(self, feats: np.ndarray) -> np.ndarray:
         return self.session.run(None, {"feats": feats})[0]

@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
         ema: float = typer.Option(0.0, "--ema", help="EMA decay of the weights per step (0 = off)."),
         weight_decay: float = typer.Option(1e-2, "--weight-decay"),
         no_paraphrases: bool = typer.Option(False, "--no-paraphrases", help="Train on the class sentences only."),
-        gate_ramp: bool = typer.Option(False, "--gate-ramp", help="No epochs: set ECHO's path gate to the ramp over the horizon with the lowest --val error."),
+        gate_ramp: bool = typer.Option(False, "--gate-ramp", help="No epochs: set ECHO's path gate to the ramp over the horizon with the lowest --val error (--data is not read)."),
     ) -> None:
         """Train ECHO (or the mlp/ar baseline) on data specs; writes a checkpoint each epoch."""
         from dataclasses import replace
