@@ -239,6 +239,8 @@ def _skeleton_seqs(directory: Path) -> dict[str, set[int]]:
 
     seqs: dict[str, set[int]] = {}
     for path in directory.glob("*.mcap"):
+        if path.stat().st_size == 0:  # polled the instant the recorder created it, before its header
+            continue
         messages, _, _ = read_all(path)
         for m in messages:
             if m.topic.endswith("/skeleton"):
