@@ -294,10 +294,13 @@ def part2(args: argparse.Namespace, ckpt: str, tmp: Path) -> list[dict]:
         for n in args.scales:
             ns = f"{ns0}n{n}"
             services = {"ingest": {"source": "synthetic?n=16&seed=2&duration=6", "rate_hz": 30},
-                        "forecast": {"checkpoint": ckpt, "max_batch": 256}}
+                        "forecast": {"checkpoint": ckpt, "max_batch": 256, "threads": args.forecast_threads,
+                                     **({} if args.batch_window_ms is None else {"batch_window_ms": args.batch_window_ms})}}
             profile = write_profile(tmp, ns, port, services, {"count": n, "persons": ["p0", "p1"]})
             lat: list[float] = []
             batches: list[float] = []
+            waits: list[float] = []
+            infers: list[float] = []
             counts: dict[str, int] = {}
             lock = threading.Lock()
             measuring = threading.Event()
@@ -310,6 +313,8 @@ def part2(args: argparse.Namespace, ckpt: str, tmp: Path) -> list[dict]:
                 with lock:
                     lat.append((t - f.input_capture_time_ns) / 1e6)
                     batches.append(f.timings_ms.get("batch", 1.0))
+                    waits.append(f.timings_ms.get("wait", 0.0))
+                    infers.append(f.timings_ms.get("inference", 0.0))
                     counts[f.scene] = counts.get(f.scene, 0) + 1
 
             sub = session.declare_subscriber(keys.all_forecasts(ns), on)
@@ -327,11 +332,14 @@ def part2(args: argparse.Namespace, ckpt: str, tmp: Path) -> list[dict]:
             s = summary(lat)
             row = {"scenes": n, "forecast_rate_hz_per_scene": round(rate, 2), "capture_to_forecast": s,
                    "mean_batch": round(float(np.mean(batches)), 2) if batches else None,
-                   "scenes_seen": len(counts)}
+                   "scenes_seen": len(counts),
+                   # where a forecast's latency goes: capture → batch start, then the model call
+                   "wait_ms": summary(waits), "inference_ms": summary(infers)}
             row["keeps_up"] = bool(s["p99"] is not None and s["p99"] < 1000 / 30 and rate >= 0.95 * 30 and len(counts) == n)
             rows.append(row)
             print(f"  scenes {n:>3}: {rate:5.1f} Hz/scene, p50 {s['p50']} ms, p99 {s['p99']} ms, "
-                  f"mean batch {row['mean_batch']}, keeps up: {row['keeps_up']}", flush=True)
+                  f"mean batch {row['mean_batch']}, wait p50 {row['wait_ms']['p50']} ms, inference p50 "
+                  f"{row['inference_ms']['p50']} ms, keeps up: {row['keeps_up']}", flush=True)
     finally:
         session.close()
         stop([router])
@@ -350,6 +358,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--scales", default="1,8,16,24,32")
     ap.add_argument("--skip-scale", action="store_true")
+    ap.add_argument("--skip-chain", action="store_true", help="only part 2 (the scale table)")
+    ap.add_argument("--batch-window-ms", type=float, help="the part-2 worker's `batch_window_ms` (default: profile's)")
+    ap.add_argument("--forecast-threads", type=int, default=1, help="the part-2 worker's `threads` (profile key)")
     args = ap.parse_args()
     args.scales = [int(x) for x in args.scales.split(",") if x]
     tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_"))
@@ -363,7 +374,39 @@ def main() -> int:
     load0 = os.getloadavg()
     print(f"pipeline bench: checkpoint={ckpt} retarget={rt_ckpt} cores={os.cpu_count()} "
           f"load average {load0[0]:.1f} (logs in {tmp})", flush=True)
-    p1 = part1(args, ckpt, rt_ckpt, tmp)
+    p1 = None if args.skip_chain else part1(args, ckpt, rt_ckpt, tmp)
+    if p1 is not None:
+        print_part1(p1)
+    p2: list[dict] = []
+    if not args.skip_scale:
+        print(f"\nPart 2 — N two-person scenes at 30 Hz into one forecast worker ({args.forecast_threads} thread(s), "
+              "batching)", flush=True)
+        p2 = part2(args, ckpt, tmp)
+        ok = [r["scenes"] for r in p2 if r["keeps_up"]]
+        print(f"largest N that keeps up (≥ 95 % of 30 Hz per scene, p99 < 33.3 ms): {max(ok) if ok else 'none'}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        p1 = p1 or {}
+        chain, cmd = p1.get("in_process_chain"), p1.get("capture_to_command")
+        price = distribution_price(p1) if p1 else None
+        args.json.write_text(json.dumps({"checkpoint": ckpt, "retarget_checkpoint": rt_ckpt, "tiny": args.tiny,
+                                         "cpu_count": os.cpu_count(), "load_average_start": load0[0],
+                                         "load_average_end": os.getloadavg()[0],
+                                         "capture_to_command": cmd, "in_process_chain": chain,
+                                         "bare_zenoh_hop": p1.get("bare_zenoh_hop"), "distribution_ratio": price,
+                                         "forecast_threads": args.forecast_threads, "scale": p2, "part1": p1 or None},
+                                        indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def distribution_price(p1: dict) -> dict[str, float | None]:
+    """capture_to_command / in_process_chain per quantile: what running as services costs."""
+    chain, cmd = p1["in_process_chain"], p1["capture_to_command"]
+    return {q: None if cmd[q] is None or not chain[q] else cmd[q] / chain[q] for q in ("p50", "p99")}
+
+
+def print_part1(p1: dict) -> None:
     print("\nPart 1 — one dyad at 30 Hz, all services (ms, capture → first message using it, at a subscriber)")
     print(f"{'stage':<22} {'p50':>8} {'p99':>8} {'max':>8} {'count':>6} {'p50/hop':>8} {'p99/hop':>8}")
     hop = p1["bare_zenoh_hop"]
@@ -379,28 +422,9 @@ def main() -> int:
         print(f"  {k:<20} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6}")
     for name, st in p1["in_process_chain"]["stages"].items():
         print(f"  in-process {name:<11} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
-    chain, cmd = p1["in_process_chain"], p1["capture_to_command"]
-    price = {q: ratio(cmd[q], chain[q]) for q in ("p50", "p99")}
+    price = distribution_price(p1)
     print("price of distribution (capture_to_command / in_process_chain): "
           + ", ".join(f"{q} {'-' if v is None else f'{v:.2f}x'}" for q, v in price.items()))
-    p2: list[dict] = []
-    if not args.skip_scale:
-        print("\nPart 2 — N two-person scenes at 30 Hz into one forecast worker (batching)", flush=True)
-        p2 = part2(args, ckpt, tmp)
-        ok = [r["scenes"] for r in p2 if r["keeps_up"]]
-        print(f"largest N that keeps up (≥ 95 % of 30 Hz per scene, p99 < 33.3 ms): {max(ok) if ok else 'none'}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"checkpoint": ckpt, "retarget_checkpoint": rt_ckpt, "tiny": args.tiny,
-                                         "cpu_count": os.cpu_count(), "load_average_start": load0[0],
-                                         "load_average_end": os.getloadavg()[0],
-                                         "capture_to_command": p1["capture_to_command"],
-                                         "in_process_chain": p1["in_process_chain"],
-                                         "bare_zenoh_hop": p1["bare_zenoh_hop"],
-                                         "distribution_ratio": price, "scale": p2, "part1": p1},
-                                        indent=2) + "\n")
-        print(f"wrote {args.json}")
-    return 0
 
 
 if __name__ == "__main__":
