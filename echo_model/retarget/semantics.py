@@ -179,8 +179,3 @@ def robot_segment_directions(robot, q):
     axes = m[:, :2, :3, :3] @ (r0.transpose(-1, -2) @ up_root)[..., None]  # (B, 2, 3, 1) root frame
     axes = _unit(axes[..., 0] @ b2r.T)
     return torch.cat([limbs, axes], dim=1)
-
-
-def segment_distance(d1: torch.Tensor, d2: torch.Tensor) -> torch.Tensor:
-    """Pairwise semantic distance (N, M) over all segments: mean of (1 - cos), in [0, 2]."""
-    return direction_distance(d1, d2)
