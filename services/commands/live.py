@@ -77,6 +77,20 @@ def run_service(service: str, profile_path: Path, overrides: list[str], duration
     importlib.import_module(module_name).run(profile, service, duration)
 
 
+def _exit_now() -> None:
+    """Exit 0 without the interpreter's teardown. Why: a service has closed its session and its
+    files when ``run`` returns, but the native teardown of the sentence encoder and ONNX Runtime
+    then takes another 1-3.5 s (measured on the forecast worker), which every stop, restart and
+    standby handover would wait for."""
+    import os
+    import sys
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def _free_port() -> int:
     import socket
 
@@ -110,6 +124,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run one service of a profile in this process (what the launcher starts)."""
         run_service(service, profile, set_, duration)
+        _exit_now()
 
     @app.command("launch")
     def launch_cmd(
