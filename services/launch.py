@@ -420,13 +420,14 @@ def _accuracy(recording: Path | None) -> dict[str, Any] | str:
 def _tracking(recording: Path | None, profile: Profile) -> dict[str, Any] | None:
     """Tracking error per joint group and capture -> joint state latency from the recorded
     ``.../state`` (echo_model.robots.tracking); None without a recorded robot state."""
-    if recording is None or not recording.is_file() or profile.robot is None:
+    if recording is None or not recording.is_file() or not profile.robots:
         return None
     from echo_model.robots.registry import default_registry
     from echo_model.robots.tracking import recording_tracking
 
-    try:
-        return recording_tracking(recording, default_registry().config(profile.robot.name).joint_groups())
+    try:  # several robots have no common joint groups: one group "all"
+        groups = default_registry().config(profile.robot.name).joint_groups() if len(profile.robots) == 1 else None
+        return recording_tracking(recording, groups)
     except Exception as exc:  # a broken recording must not hide the rest of the summary
         log.warning("tracking error not measured: %s", exc)
         return None

@@ -383,10 +383,12 @@ def write_plot(history: dict[str, list[tuple[int, float]]], path: str | Path, st
 
 
 def _joint_groups(profile: Any) -> dict[str, tuple[str, ...]] | None:
-    """The profile robot's controller groups (None without a robot or a config that names them)."""
-    robot = getattr(profile, "robot", None)
-    if robot is None:
+    """The profile robot's controller groups (None without one robot or a config that names them:
+    one group "all"; several robots have no common groups)."""
+    robots = getattr(profile, "robots", [])
+    if len(robots) != 1:
         return None
+    robot = robots[0]
     from echo_model.robots.registry import default_registry
 
     try:

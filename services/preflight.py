@@ -20,6 +20,7 @@ from services.profile import (
     Profile,
     ProfileError,
     RetargetConfig,
+    RobotSection,
 )
 
 
@@ -116,15 +117,21 @@ def _secrets(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
 def _robot(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
     shared = any(isinstance(profile.services[n], ForecastConfig) and profile.services[n].hri == "shared"
                  for n in names if n in profile.services)
-    if profile.robot is None or not (shared or _kinds(profile, names) & {"retarget", "smooth", "sim", "ros2"}):
+    if not (shared or _kinds(profile, names) & {"retarget", "smooth", "sim", "ros2"}):
         return
     from echo_model.robots import get_robot
 
-    try:
-        get_robot(profile.robot.name, profile.robot.urdf)
-    except Exception as exc:  # unknown name, URDF not found or broken: each says what
-        key = "robot.urdf" if profile.robot.urdf and "unknown robot" not in str(exc) else "robot.name"
-        yield key, _one_line(exc)
+    for where, robot in _robot_keys(profile):
+        try:
+            get_robot(robot.name, robot.urdf)
+        except Exception as exc:  # unknown name, URDF not found or broken: each says what
+            yield f"{where}.urdf" if robot.urdf and "unknown robot" not in str(exc) else f"{where}.name", _one_line(exc)
+
+
+def _robot_keys(profile: Profile) -> list[tuple[str, RobotSection]]:
+    """(profile key, robot) of each robot: ``robot`` for the one-robot form, else ``robots[i]``."""
+    many = "robots" in profile.raw
+    return [(f"robots[{i}]" if many else "robot", r) for i, r in enumerate(profile.robots)]
 
 
 def _devices(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]]:
@@ -208,8 +215,9 @@ def _checkpoints(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]
                 from echo_model.retarget import checkpoint as rt_ckpt
 
                 _, robots, _ = rt_ckpt.load(None if cfg.checkpoint in ("", "default") else cfg.checkpoint)
-                if profile.robot is not None and profile.robot.name not in robots:
-                    yield key, f"a checkpoint trained for {profile.robot.name} (it has {sorted(robots)})"
+                missing = [r.name for r in profile.robots if r.name not in robots]
+                if missing:
+                    yield key, f"a checkpoint trained for {', '.join(missing)} (it has {sorted(robots)})"
         except Exception as exc:  # CheckpointError or whatever torch raised for the file
             yield key, _one_line(exc)
 

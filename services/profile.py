@@ -11,7 +11,7 @@ Shape (see deploy/demo.yaml)::
     namespace: demo
     zenoh: {mode: peer, router: "tcp/127.0.0.1:7447", listen: ["tcp/127.0.0.1:0"], multicast: false}
     scenes: [{id: s0, persons: [p0, p1]}]      # or `scene: {...}` or `scenes: {count: 32, persons: [...]}`
-    robot: {name: tiago_dual, stands_in_for: p1, scene: s0, urdf: null}
+    robot: {name: tiago_dual, stands_in_for: p1, scene: s0, urdf: null}   # or `robots: [{...}, ...]`
     services:
       router:   {}
       ingest:   {source: "synthetic?seed=0", rate_hz: 30}
@@ -314,25 +314,40 @@ class Profile:
     namespace: str
     zenoh: ZenohSection
     scenes: list[Scene]
-    robot: RobotSection | None
+    robots: list[RobotSection]  # `robot:` is the one-robot form of `robots:`
     services: dict[str, ServiceConfig]
     hosts: dict[str, list[str]]
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def robot(self) -> RobotSection | None:
+        """The robot of a one-robot profile (None without one). With several it raises: code that
+        drives one robot must say so, not silently take the first."""
+        if len(self.robots) > 1:
+            raise ProfileError(self.path, "robots", f"one robot for this caller; the profile lists {len(self.robots)}")
+        return self.robots[0] if self.robots else None
 
     def service(self, name: str) -> ServiceConfig:
         if name not in self.services:
             raise ProfileError(self.path, f"services.{name}", f"a service entry (profile has {sorted(self.services)})")
         return self.services[name]
 
-    def robot_service(self, name: str, kind: type[ServiceConfigT]) -> tuple[ServiceConfigT, RobotSection]:
-        """The entry ``name`` as a ``kind`` config of a service that drives the profile's robot, and the robot."""
+    def robots_service(self, name: str, kind: type[ServiceConfigT]) -> tuple[ServiceConfigT, list[RobotSection]]:
+        """The entry ``name`` as a ``kind`` config of a service that drives the profile's robots, and the robots."""
         cfg = self.service(name)
         if not isinstance(cfg, kind):
             raise ProfileError(self.path, f"services.{name}", f"a {kind.__name__.removesuffix('Config').lower()} "
                                f"service (this entry is kind {cfg.kind!r})")
-        if self.robot is None:
+        if not self.robots:
             raise ProfileError(self.path, "robot", f"a robot section (the {cfg.kind} service needs one)")
-        return cfg, self.robot
+        return cfg, self.robots
+
+    def robot_service(self, name: str, kind: type[ServiceConfigT]) -> tuple[ServiceConfigT, RobotSection]:
+        """As ``robots_service`` for a service that drives exactly one robot."""
+        cfg, robots = self.robots_service(name, kind)
+        if len(robots) > 1:
+            raise ProfileError(self.path, f"services.{name}", _one_robot(len(robots)))
+        return cfg, robots[0]
 
     def scene_ids(self) -> list[str]:
         return [s.id for s in self.scenes]
@@ -480,7 +495,8 @@ def _deepcopy(obj: Any) -> Any:
 
 # ----------------------------------------------------------------------------- validation
 
-_ROOT_KEYS = ["namespace", "zenoh", "scene", "scenes", "robot", "services", "hosts"]
+_ROOT_KEYS = ["namespace", "zenoh", "scene", "scenes", "robot", "robots", "services", "hosts"]
+ONE_ROBOT_KINDS = ("sim", "ros2")  # services that drive one robot (also forecast with hri: shared)
 _REQUIRED = {  # what a missing key should have been, by its last name
     "namespace": "a namespace name", "id": "a scene id", "count": "a scene count (int >= 1)",
     "name": "a robot name, e.g. tiago_dual or jvrc1", "stands_in_for": "the person id the robot replaces",
@@ -489,6 +505,10 @@ _TYPE_WORDS = {
     "bool_type": "true or false", "float_type": "a number", "int_type": "an integer", "string_type": "a string",
     "dict_type": "a mapping", "list_type": "a list", "int_from_float": "an integer",
 }
+
+
+def _one_robot(n: int) -> str:
+    return f"drives one robot; the profile lists {n} (robots:)"
 
 
 def _key(prefix: str, loc: tuple) -> str:
@@ -563,12 +583,12 @@ class _Validator:
         if zenoh is not None:
             self.zenoh_checks(zenoh)
         scenes = self.scenes(raw)
-        robot = self.section(RobotSection, "robot", raw["robot"]) if raw.get("robot") is not None else None
+        robots = self.robots(raw)
         services = self.services(raw.get("services") or {})
         hosts = self.hosts(raw.get("hosts") or {}, services)
         if not self.problems:
-            profile = Profile(self.path, namespace, zenoh, scenes, robot, services, hosts, raw)
-            self.cross_checks(profile, raw)
+            profile = Profile(self.path, namespace, zenoh, scenes, [r for _, r in robots], services, hosts, raw)
+            self.cross_checks(profile, robots)
         if self.problems:
             raise ProfileError(self.path, *self.problems[0], more=self.problems[1:])
         return profile
@@ -619,6 +639,29 @@ class _Validator:
             self.fail(key, "at least one scene")
         return scenes
 
+    def robots(self, raw: dict) -> list[tuple[str, RobotSection]]:
+        """(key, robot) of ``robot:`` (one) or ``robots:`` (a list)."""
+        if "robot" in raw and "robots" in raw:
+            self.fail("robots", "either `robot` or `robots`, not both")
+            return []
+        if raw.get("robots") is None:
+            items = [] if raw.get("robot") is None else [("robot", raw["robot"])]
+        elif not isinstance(raw["robots"], list) or not raw["robots"]:
+            self.fail("robots", f"a list of {{name, stands_in_for, scene, urdf}}, {_got(raw['robots'])}")
+            return []
+        else:
+            items = [(f"robots[{i}]", item) for i, item in enumerate(raw["robots"])]
+        out, names = [], set()
+        for key, item in items:
+            robot = self.section(RobotSection, key, item)
+            if robot is None:
+                continue
+            if robot.name in names:  # its keys are echo/<ns>/robot/<name>/...
+                self.fail(f"{key}.name", f"a unique robot name ({robot.name!r} repeats)")
+            names.add(robot.name)
+            out.append((key, robot))
+        return out
+
     def services(self, s: Any) -> dict[str, ServiceConfig]:
         if not isinstance(s, dict):
             self.fail("services", f"a mapping, {_got(s)}")
@@ -660,7 +703,7 @@ class _Validator:
             out[str(host)] = list(names)
         return out
 
-    def cross_checks(self, profile: Profile, raw: dict) -> None:
+    def cross_checks(self, profile: Profile, robots: list[tuple[str, RobotSection]]) -> None:
         """What one section alone cannot say: references between sections."""
         for name, cfg in profile.services.items():
             if hasattr(cfg, "scenes"):
@@ -670,35 +713,52 @@ class _Validator:
         kinds = {c.kind for c in profile.services.values()}
         if "router" in kinds and not profile.zenoh.router:
             self.fail("zenoh.router", "an endpoint for the router service to listen on (services.router is set)")
-        if kinds & {"retarget", "smooth", "sim", "ros2"} and profile.robot is None:
+        if kinds & {"retarget", "smooth", "sim", "ros2"} and not profile.robots:
             self.fail("robot", "a robot section (retarget/smooth/sim/ros2 services need one)")
-        robot = profile.robot
-        if robot is None:
-            self.hri_checks(profile, kinds)
-            return
-        if robot.scene is not None:
-            match = [s for s in profile.scenes if s.id == robot.scene]
-            if not match:
-                self.fail("robot.scene", f"a scene id of this profile ({profile.scene_ids()[:8]}), got {robot.scene!r}")
-            elif robot.stands_in_for not in match[0].persons:
-                self.fail("robot.stands_in_for",
-                          f"a person of scene {robot.scene} ({match[0].persons}), got {robot.stands_in_for!r}")
-        else:
+        if len(profile.robots) > 1:
+            for name, cfg in profile.services.items():
+                if cfg.kind in ONE_ROBOT_KINDS:
+                    self.fail(f"services.{name}", _one_robot(len(profile.robots)))
+        taken: dict[tuple[str, str], str] = {}
+        for key, robot in robots:
+            if not self.robot_scene(profile, key, robot):
+                continue
+            role = (robot.scene, robot.stands_in_for)
+            if role in taken:
+                self.fail(f"{key}.stands_in_for", f"a person no other robot stands in for ({robot.stands_in_for} "
+                                                  f"of scene {robot.scene} is {taken[role]}'s)")
+            taken.setdefault(role, robot.name)
+        self.hri_checks(profile, kinds)
+
+    def robot_scene(self, profile: Profile, key: str, robot: RobotSection) -> bool:
+        """Whether the robot's scene has its person; a robot without ``scene`` gets the first
+        scene that has the person."""
+        if robot.scene is None:
             match = [s for s in profile.scenes if robot.stands_in_for in s.persons]
             if not match:
-                self.fail("robot.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
-            else:
-                robot.scene = match[0].id
-        self.hri_checks(profile, kinds)
+                self.fail(f"{key}.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
+                return False
+            robot.scene = match[0].id
+            return True
+        match = [s for s in profile.scenes if s.id == robot.scene]
+        if not match:
+            self.fail(f"{key}.scene", f"a scene id of this profile ({profile.scene_ids()[:8]}), got {robot.scene!r}")
+        elif robot.stands_in_for not in match[0].persons:
+            self.fail(f"{key}.stands_in_for",
+                      f"a person of scene {robot.scene} ({match[0].persons}), got {robot.stands_in_for!r}")
+        return bool(match) and robot.stands_in_for in match[0].persons
 
     def hri_checks(self, profile: Profile, kinds: set[str]) -> None:
         """``hri: shared``: the worker publishes the robot's targets, so it owns the robot's
         two-person scene and no retarget service publishes on the same key."""
-        robot = profile.robot
         for name, cfg in profile.services.items():
             if not isinstance(cfg, ForecastConfig) or cfg.hri != "shared":
                 continue
             key = f"services.{name}.hri"
+            if len(profile.robots) > 1:
+                self.fail(key, _one_robot(len(profile.robots)))
+                continue
+            robot = profile.robots[0] if profile.robots else None
             if robot is None or robot.scene is None:
                 self.fail(key, "a robot section (hri: shared forecasts the robot)")
                 continue

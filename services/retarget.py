@@ -1,13 +1,14 @@
-"""``echo-hri run retarget``: the forecast of the person the robot stands in for → JointTarget.
+"""``echo-hri run retarget``: the forecast of the person each robot stands in for → JointTarget.
 
-The whole horizon of that person goes through the shared latent space
-(``echo_model.retarget.Retargeter``) in one call, giving a joint trajectory the smoother can
-sample at "now + latency". Frame k of the horizon is the pose ``(k+1)/fps`` after the newest
-observed frame, so ``start_time_ns = input_capture_time_ns + 1/fps``. When forecasts arrive
-faster than they are retargeted only the newest one is used (older ones are counted as
-``coalesced``): the robot must follow the latest prediction, not a backlog. A forecast whose
-``input_capture_time_ns`` lies beyond now + 200 ms or more than ``STALE_MS`` back is rejected
-(``dropped.future``/``dropped.stale``): its target's start time would be as wrong.
+One process serves every robot of the profile (``robots:``), each with its own
+``echo_model.retarget.Retargeter``, all on the service's one loop thread. The whole horizon of
+the person goes through the shared latent space in one call, giving a joint trajectory the
+smoother can sample at "now + latency". Frame k of the horizon is the pose ``(k+1)/fps`` after
+the newest observed frame, so ``start_time_ns = input_capture_time_ns + 1/fps``. When forecasts
+arrive faster than they are retargeted only each robot's newest one is used (older ones are
+counted as ``coalesced``): a robot must follow the latest prediction, not a backlog. A forecast
+whose ``input_capture_time_ns`` lies beyond now + 200 ms or more than ``STALE_MS`` back is
+rejected (``dropped.future``/``dropped.stale``): its target's start time would be as wrong.
 """
 
 from __future__ import annotations
@@ -18,19 +19,19 @@ from typing import Any
 
 import numpy as np
 
-from services.profile import Profile, RetargetConfig
+from services.profile import Profile, RetargetConfig, RobotSection
 from services.timecheck import describe, stamp_problem
 
 log = logging.getLogger("echo.retarget")
 STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robot now
 
 
-def load_retargeter(cfg: RetargetConfig, profile: Profile) -> Any:
-    """The profile's retargeter on ONNX Runtime (~2.3x faster than torch here, bench/retarget_bench.py;
-    it stays on torch, with a warning, if the two disagree)."""
+def load_retargeter(cfg: RetargetConfig, profile: Profile, robot: RobotSection | None = None) -> Any:
+    """``robot``'s retargeter (default: the profile's one robot) on ONNX Runtime (~2.3x faster than
+    torch here, bench/retarget_bench.py; it stays on torch, with a warning, if the two disagree)."""
     from echo_model.retarget import Retargeter
 
-    robot = profile.robot
+    robot = robot or profile.robot
     checkpoint = None if cfg.checkpoint in ("", "default") else cfg.checkpoint
     return Retargeter.load(checkpoint, robot=robot.name, robot_path=robot.urdf, runtime="onnxruntime")
 
@@ -66,20 +67,26 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
 
     from protocol import keys
     from services.runtime import Service
+    from services.smooth import python_threads
 
-    cfg, robot = profile.robot_service(name, RetargetConfig)
+    cfg, robots = profile.robots_service(name, RetargetConfig)
     torch.set_num_threads(1)
-    retargeter = load_retargeter(cfg, profile)  # before the session: a bad checkpoint fails fast
+    retargeters = {r.name: load_retargeter(cfg, profile, r) for r in robots}  # before the session: fail fast
     svc = Service(name, profile)
     svc.start()
-    svc.log.info("robot %s (%d joints) stands in for %s in scene %s", robot.name, len(retargeter.joint_names),
-                 robot.stands_in_for, robot.scene)
-    latest: list[Any] = []
-    target_key = keys.robot_target(svc.ns, robot.name)
-
+    for r in robots:
+        svc.log.info("robot %s (%d joints) stands in for %s in scene %s", r.name, len(retargeters[r.name].joint_names),
+                     r.stands_in_for, r.scene)
+    robots_in: dict[str, list[RobotSection]] = {}  # scene -> its robots
+    for r in robots:
+        robots_in.setdefault(r.scene, []).append(r)
+    latest: dict[str, Any] = {}  # robot name -> its newest forecast not yet retargeted
     warned: set[str] = set()
 
     def on_forecast(forecast: Any) -> None:
+        mine = robots_in.get(forecast.scene)
+        if not mine:
+            return
         wall = time.time_ns()
         problem = stamp_problem(forecast.input_capture_time_ns, STALE_MS, now_ns=wall)
         if problem is not None:
@@ -89,29 +96,36 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
                 svc.log.warning("forecast of scene %s dropped: input capture %s (further ones counted in dropped.%s)",
                                 forecast.scene, describe(problem, forecast.input_capture_time_ns, wall), problem)
             return
-        if latest:
-            svc.stats.count("coalesced")
-            latest[0] = forecast
-        else:
-            latest.append(forecast)
+        for r in mine:
+            if r.name in latest:
+                svc.stats.count("coalesced")
+            latest[r.name] = forecast
 
     def flush() -> None:
-        if not latest:
-            return
-        forecast = latest.pop()
-        target = make_target(retargeter, forecast, robot.name, robot.stands_in_for)
-        if target is None:
-            svc.stats.count("skipped.person_absent")
-            return
-        svc.publish(target_key, target)
-        svc.stats.latency("capture_to_target", (time.time_ns() - target.input_capture_time_ns) / 1e6)
-        svc.stats.latency("retarget", target.timings_ms["retarget"])
-        if target.clamped:
-            svc.stats.count("clamped", target.clamped)
+        for r in robots:
+            forecast = latest.pop(r.name, None)
+            if forecast is not None:
+                publish_target(svc, keys.robot_target(svc.ns, r.name),
+                               make_target(retargeters[r.name], forecast, r.name, r.stands_in_for))
 
-    svc.subscribe(keys.forecast(svc.ns, robot.scene), on_forecast)
+    # One subscription, not one per scene: zenoh-python runs each callback subscriber on a Python
+    # thread of its own. Several scenes: all forecasts, those of scenes without a robot ignored.
+    scenes = list(robots_in)
+    svc.subscribe(keys.forecast(svc.ns, scenes[0]) if len(scenes) == 1 else keys.all_forecasts(svc.ns), on_forecast)
     svc.after_drain(flush)
+    svc.log.info("%d robot(s) on one loop thread; python threads: %s", len(robots), python_threads())
     try:
         svc.run(duration_s)
     finally:
         svc.close()
+
+
+def publish_target(svc: Any, key: str, target: Any | None) -> None:
+    if target is None:
+        svc.stats.count("skipped.person_absent")
+        return
+    svc.publish(key, target)
+    svc.stats.latency("capture_to_target", (time.time_ns() - target.input_capture_time_ns) / 1e6)
+    svc.stats.latency("retarget", target.timings_ms["retarget"])
+    if target.clamped:
+        svc.stats.count("clamped", target.clamped)

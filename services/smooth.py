@@ -1,9 +1,11 @@
 """``echo-hri run smooth``: JointTarget trajectories → fixed-rate, limit-safe JointCommands.
 
-A thin process around :class:`echo_model.robots.smoothing.JointSmoother`. Why it does not use
-the runtime's event loop for the control cycle: that loop multiplexes handlers and timers and
-would add their latency to the command stream. Cycles run one at a time under a lock
-(``_Controller``), on ``time.perf_counter`` slots of one period each:
+A thin process around :class:`echo_model.robots.smoothing.JointSmoother`, one ``_Controller``
+(smoother, lock, state mailbox) per robot of the profile (``robots:``). Why it does not use the
+runtime's event loop for the control cycle: that loop multiplexes handlers and timers and would
+add their latency to the command stream. One control loop thread ticks every controller at its
+``time.perf_counter`` slots (a heap of next slots), no thread per robot; each controller runs
+its cycles one at a time under its own lock, one period apart:
 
 * a cycle runs at its slot on the main thread's tick loop, or **as soon as a target arrives**, on
   zenoh's callback thread that decoded it (planned for the next slot and published at once,
@@ -28,15 +30,17 @@ command using it), ``cycle`` (compute time), ``wake_late`` and ``tracking_error_
 
 from __future__ import annotations
 
+import heapq
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from services.profile import Profile, ProfileError, SmoothConfig
+from services.profile import Profile, ProfileError, RobotSection, SmoothConfig
 
 log = logging.getLogger("echo.smooth")
 
@@ -73,12 +77,14 @@ class TargetMailbox:
         return msg
 
 
-def build_smoother(profile: Profile, name: str = "smooth") -> Any:
-    """The JointSmoother a profile's smooth entry describes; ProfileError names the bad key."""
+def build_smoother(profile: Profile, name: str = "smooth", robot: RobotSection | None = None) -> Any:
+    """The JointSmoother a profile's smooth entry describes for ``robot`` (default: the profile's
+    one robot); ProfileError names the bad key."""
     from echo_model.robots.registry import get_robot
     from echo_model.robots.smoothing import JointLimits, JointSmoother, LimitsError, SmootherConfig
 
-    cfg, section = profile.robot_service(name, SmoothConfig)
+    cfg, _ = profile.robots_service(name, SmoothConfig)
+    section = robot or profile.robot
     robot = get_robot(section.name, section.urdf)
     options = dict(cfg.limits)
     margin = options.pop("position_margin", None)
@@ -143,25 +149,44 @@ def run(profile: Profile, name: str = "smooth", duration_s: float | None = None)
     from protocol import keys
     from services.runtime import Service
 
-    smoother = build_smoother(profile, name)  # before the session: a bad profile fails fast
-    cfg: SmoothConfig = profile.service(name)  # type: ignore[assignment]
-    robot = profile.robot.name
-    joint_names = list(smoother.limits.joint_names)
+    cfg, robots = profile.robots_service(name, SmoothConfig)
+    smoothers = [build_smoother(profile, name, r) for r in robots]  # before the session: a bad profile fails fast
     svc = Service(name, profile)
     svc.start()
-    svc.log.info("robot %s: %d joints at %.0f Hz, stale after %.0f ms, latency %.0f ms", robot, len(joint_names),
-                 cfg.rate_hz, cfg.stale_after_ms, cfg.latency_ms)
-    states = TargetMailbox()
-    target_key = keys.robot_target(svc.ns, robot)
-    command_key = keys.robot_command(svc.ns, robot)
-    svc.subscribe(keys.robot_state(svc.ns, robot), states.put, inline=True)
-    seq = start_from_robot(svc, smoother, states, command_key, cfg.state_wait_ms / 1e3)
-    control = _Controller(svc, smoother, states, robot, svc.publisher(command_key), target_key, seq)
-    svc.subscribe(target_key, control.on_target, inline=True)
+    # One subscription per stream for all robots, each message routed by its robot: zenoh-python
+    # runs every callback subscriber on a Python thread of its own, so one per robot would be a
+    # thread per robot. States from the start: the waits below overlap.
+    states = {r.name: TargetMailbox() for r in robots}
+    svc.subscribe(keys.all_robot_states(svc.ns), _route({n: m.put for n, m in states.items()}), inline=True)
+    deadline = time.monotonic() + cfg.state_wait_ms / 1e3
+    seqs = [start_from_robot(svc, sm, states[r.name], r.name, max(0.0, deadline - time.monotonic()))
+            for r, sm in zip(robots, smoothers)]
+    controllers = [_Controller(svc, sm, states[r.name], r.name, svc.publisher(keys.robot_command(svc.ns, r.name)),
+                               keys.robot_target(svc.ns, r.name), seq) for r, sm, seq in zip(robots, smoothers, seqs)]
+    # targets are planned as they arrive, on zenoh's thread, under their controller's lock
+    svc.subscribe(keys.all_robot_targets(svc.ns), _route({c.robot: c.on_target for c in controllers}), inline=True)
+    svc.log.info("%d robot(s) (%s) at %.0f Hz on one control loop thread, stale after %.0f ms, latency %.0f ms; "
+                 "python threads: %s", len(robots), ", ".join(r.name for r in robots), cfg.rate_hz,
+                 cfg.stale_after_ms, cfg.latency_ms, python_threads())
     try:
-        _control_loop(svc, control, duration_s)
+        _control_loop(svc, controllers, duration_s)
     finally:
         svc.close()
+
+
+def _route(handlers: dict[str, Callable[[Any], None]]) -> Callable[[Any], None]:
+    """One handler for a stream of many robots: each message to its robot's (other robots are not ours)."""
+    def handle(msg: Any) -> None:
+        handler = handlers.get(msg.robot)
+        if handler is not None:
+            handler(msg)
+    return handle
+
+
+def python_threads() -> list[str]:
+    """Names of this process's Python threads (zenoh-python's callback threads included, zenoh's
+    Rust threads not): a process serving many robots must not grow one per robot."""
+    return sorted(t.name for t in threading.enumerate() if not isinstance(t, threading._DummyThread))
 
 
 def state_positions(state: Any, joint_names: list[str]) -> np.ndarray:
@@ -196,12 +221,13 @@ def last_command(session: Any, command_key: str, timeout_s: float) -> Any:
     return newest
 
 
-def start_from_robot(svc: Any, smoother: Any, states: TargetMailbox, command_key: str, wait_s: float) -> int:
+def start_from_robot(svc: Any, smoother: Any, states: TargetMailbox, robot: str, wait_s: float) -> int:
     """Reset the smoother to where the robot is; returns the command seq to continue from.
 
     Order: a measured state (waits up to ``wait_s``); else the last command the robot holds;
     else the neutral pose, with a warning (nothing is known about the robot).
     """
+    from protocol import keys
     from protocol.errors import ProtocolError
 
     names = list(smoother.limits.joint_names)
@@ -209,20 +235,21 @@ def start_from_robot(svc: Any, smoother: Any, states: TargetMailbox, command_key
     if state is not None:
         try:
             smoother.reset(state_positions(state, names))
-            svc.log.info("starting from the measured state (%s, command seq %d)", state.source or "robot",
-                         state.command_seq)
+            svc.log.info("robot %s: starting from the measured state (%s, command seq %d)", robot,
+                         state.source or "robot", state.command_seq)
             return int(state.command_seq)
         except ProtocolError as exc:
-            svc.log.warning("robot state unusable (%s): asking for the last command instead", exc)
-    cmd = last_command(svc.session, command_key, max(wait_s, 0.5))
+            svc.log.warning("robot %s: state unusable (%s): asking for the last command instead", robot, exc)
+    cmd = last_command(svc.session, keys.robot_command(svc.ns, robot), max(wait_s, 0.5))
     if cmd is not None:
         try:
             smoother.reset(state_positions(cmd, names))
-            svc.log.info("no robot state: starting from the last command the robot holds (seq %d)", cmd.seq)
+            svc.log.info("robot %s: no state: starting from the last command the robot holds (seq %d)", robot, cmd.seq)
             return int(cmd.seq)
         except ProtocolError as exc:
-            svc.log.warning("last command unusable (%s)", exc)
-    svc.log.warning("no robot state and no last command within %.1f s: starting from the neutral pose", wait_s)
+            svc.log.warning("robot %s: last command unusable (%s)", robot, exc)
+    svc.log.warning("robot %s: no state and no last command within %.1f s: starting from the neutral pose", robot,
+                    wait_s)
     return 0
 
 
@@ -301,8 +328,8 @@ class _Controller:
         with self._lock:
             self.closed = True
             _sync_counters(self.svc, self.smoother, self.state)
-        self.svc.log.info("control loop ended at seq %d (%d overruns); counters %s", self.state.seq,
-                          self.state.overruns, {k: v for k, v in self.smoother.counters.items() if v})
+        self.svc.log.info("robot %s: control loop ended at seq %d (%d overruns); counters %s", self.robot,
+                          self.state.seq, self.state.overruns, {k: v for k, v in self.smoother.counters.items() if v})
 
     def _cycle(self, target: Any | None, woke: float) -> None:
         """One smoother step for ``self.slot`` (now, or up to one period ahead when a target
@@ -361,19 +388,25 @@ class _Controller:
                 self.svc.log.warning("robot state not usable: %s (further ones counted as state_rejected)", exc)
 
 
-def _control_loop(svc: Any, control: _Controller, duration_s: float | None) -> None:
-    """Tick ``control`` at its slots (``time.perf_counter``) until stopped or ``duration_s``."""
-    end = None if duration_s is None else time.perf_counter() + duration_s
+def _control_loop(svc: Any, controllers: list[_Controller], duration_s: float | None) -> None:
+    """Tick every controller at its slots on this one thread, earliest first (a heap of next
+    slots), until stopped or ``duration_s``. A slot that zenoh's thread moved on (a target ran
+    that cycle) costs one no-op tick."""
+    end = math.inf if duration_s is None else time.perf_counter() + duration_s
+    due = [(c.slot, i) for i, c in enumerate(controllers)]
+    heapq.heapify(due)
     try:
-        while not svc.stopping:
-            if end is not None and time.perf_counter() >= end:
-                break
-            due = control.tick()
-            if end is not None:
-                due = min(due, end)
-            time.sleep(max(0.0, due - time.perf_counter()))
+        while not svc.stopping and time.perf_counter() < end:
+            slot, i = due[0]
+            wait = min(slot, end) - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            else:
+                heapq.heapreplace(due, (controllers[i].tick(), i))
     finally:
-        control.close()
+        svc.log.info("control loop of %d robot(s) ended; python threads: %s", len(controllers), python_threads())
+        for c in controllers:
+            c.close()
 
 
 def _log_rejection(svc: Any, smoother: Any, key: str, logged: set[str]) -> None:

@@ -157,3 +157,48 @@ def test_a_service_kind_is_one_declaration():
     from services.profile import CONFIG_FOR_KIND, SERVICE_KINDS
     assert set(SERVICE_KINDS) >= {"router", "ingest", "forecast", "retarget", "smooth", "recorder", "monitor"}
     assert all(cls.KIND == kind for kind, cls in CONFIG_FOR_KIND.items())
+
+
+def _two_robots(robots=None, **changes):
+    raw = _base(scenes=[{"id": "s0", "persons": ["p0", "p1"]}, {"id": "s1", "persons": ["p0", "p1"]}], **changes)
+    del raw["robot"]
+    raw["robots"] = robots if robots is not None else [
+        {"name": "tiago_dual", "stands_in_for": "p1", "scene": "s0"}, {"name": "jvrc1", "stands_in_for": "p1", "scene": "s1"}]
+    return raw
+
+
+def test_robots_list_is_the_many_robot_form_of_robot():
+    p = profile_from_dict(_two_robots())
+    assert [(r.name, r.scene, r.stands_in_for) for r in p.robots] == [("tiago_dual", "s0", "p1"), ("jvrc1", "s1", "p1")]
+    _, robots = p.robots_service("smooth", type(p.services["smooth"]))
+    assert robots == p.robots
+    with pytest.raises(ProfileError, match="robots: one robot for this caller; the profile lists 2"):
+        p.robot  # noqa: B018  (one-robot callers must not silently get the first)
+    with pytest.raises(ProfileError, match=r"services\.smooth: drives one robot; the profile lists 2 \(robots:\)"):
+        p.robot_service("smooth", type(p.services["smooth"]))
+    one = profile_from_dict(_base())
+    assert one.robots == [one.robot] and one.robot.scene == "s0"
+
+
+@pytest.mark.parametrize("raw, key, expected", [
+    ({**_two_robots(), "robot": {"name": "tiago_dual", "stands_in_for": "p1"}}, "robots", "either `robot` or `robots`"),
+    (_two_robots([]), "robots", "a list of {name, stands_in_for, scene, urdf}"),
+    (_two_robots({"name": "jvrc1"}), "robots", "a list of"),
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p1", "scene": "s0"},
+                  {"name": "jvrc1", "stands_in_for": "p0", "scene": "s1"}]), "robots[1].name", "a unique robot name"),
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p1", "scene": "s1"},
+                  {"name": "tiago_dual", "stands_in_for": "p1", "scene": "s1"}]), "robots[1].stands_in_for",
+     "a person no other robot stands in for (p1 of scene s1 is jvrc1's)"),
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p1"}, {"name": "tiago_dual", "stands_in_for": "p1"}]),
+     "robots[1].stands_in_for", "p1 of scene s0 is jvrc1's"),  # both default to the first scene with p1
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p1", "scene": "s7"}]), "robots[0].scene", "a scene id"),
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p1"}, {"stands_in_for": "p0"}]), "robots[1].name", "required"),
+    (_two_robots(services={"router": {}, "smooth": {}, "sim": {}}), "services.sim",
+     "drives one robot; the profile lists 2 (robots:)"),
+    (_two_robots(services={"router": {}, "bridge": {"kind": "ros2"}}), "services.bridge", "drives one robot"),
+    (_two_robots(services={"router": {}, "forecast": {"hri": "shared"}}), "services.forecast.hri", "drives one robot"),
+])
+def test_bad_robots_name_the_key(tmp_path, raw, key, expected):
+    err = _bad(tmp_path, raw)
+    assert err.key == key, str(err)
+    assert expected in err.expected, str(err)
