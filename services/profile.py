@@ -731,22 +731,20 @@ class _Validator:
         self.hri_checks(profile, kinds)
 
     def robot_scene(self, profile: Profile, key: str, robot: RobotSection) -> bool:
-        """Whether the robot's scene has its person; a robot without ``scene`` gets the first
-        scene that has the person."""
-        if robot.scene is None:
-            match = [s for s in profile.scenes if robot.stands_in_for in s.persons]
-            if not match:
-                self.fail(f"{key}.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
-                return False
+        """Whether the robot's person is in its scene; without ``scene`` it gets the first scene
+        that has the person."""
+        scenes = [s for s in profile.scenes if robot.scene in (None, s.id)]
+        match = [s for s in scenes if robot.stands_in_for in s.persons]
+        if match:
             robot.scene = match[0].id
-            return True
-        match = [s for s in profile.scenes if s.id == robot.scene]
-        if not match:
+        elif robot.scene is None:
+            self.fail(f"{key}.stands_in_for", f"a person of some scene, got {robot.stands_in_for!r}")
+        elif not scenes:
             self.fail(f"{key}.scene", f"a scene id of this profile ({profile.scene_ids()[:8]}), got {robot.scene!r}")
-        elif robot.stands_in_for not in match[0].persons:
+        else:
             self.fail(f"{key}.stands_in_for",
-                      f"a person of scene {robot.scene} ({match[0].persons}), got {robot.stands_in_for!r}")
-        return bool(match) and robot.stands_in_for in match[0].persons
+                      f"a person of scene {robot.scene} ({scenes[0].persons}), got {robot.stands_in_for!r}")
+        return bool(match)
 
     def hri_checks(self, profile: Profile, kinds: set[str]) -> None:
         """``hri: shared``: the worker publishes the robot's targets, so it owns the robot's

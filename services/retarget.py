@@ -77,9 +77,7 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
     for r in robots:
         svc.log.info("robot %s (%d joints) stands in for %s in scene %s", r.name, len(retargeters[r.name].joint_names),
                      r.stands_in_for, r.scene)
-    robots_in: dict[str, list[RobotSection]] = {}  # scene -> its robots
-    for r in robots:
-        robots_in.setdefault(r.scene, []).append(r)
+    robots_in = {s: [r for r in robots if r.scene == s] for s in dict.fromkeys(r.scene for r in robots)}
     latest: dict[str, Any] = {}  # robot name -> its newest forecast not yet retargeted
     warned: set[str] = set()
 

@@ -192,6 +192,8 @@ def test_robots_list_is_the_many_robot_form_of_robot():
     (_two_robots([{"name": "jvrc1", "stands_in_for": "p1"}, {"name": "tiago_dual", "stands_in_for": "p1"}]),
      "robots[1].stands_in_for", "p1 of scene s0 is jvrc1's"),  # both default to the first scene with p1
     (_two_robots([{"name": "jvrc1", "stands_in_for": "p1", "scene": "s7"}]), "robots[0].scene", "a scene id"),
+    (_two_robots([{"name": "jvrc1", "stands_in_for": "p9", "scene": "s1"}]), "robots[0].stands_in_for",
+     "a person of scene s1 (['p0', 'p1']), got 'p9'"),
     (_two_robots([{"name": "jvrc1", "stands_in_for": "p1"}, {"stands_in_for": "p0"}]), "robots[1].name", "required"),
     (_two_robots(services={"router": {}, "smooth": {}, "sim": {}}), "services.sim",
      "drives one robot; the profile lists 2 (robots:)"),
