@@ -10,7 +10,12 @@ All numbers come from this one run on this machine (torch threads = --threads, d
   smoother offer + first cycle, command build + encode;
 * raw FK, batch 1 (pytorch-kinematics, the semantic links): the cost of *one* FK evaluation,
   the unit an optimiser pays per iteration;
-* IK optimiser, batch 1 (``--ik-iters`` Adam steps with FK + backward): the baseline.
+* IK optimiser, batch 1 (``--ik-iters`` Adam steps with FK + backward): the baseline;
+* polish (``--polish 0,1,2,3,5``): the onnxruntime retargeter with N Levenberg–Marquardt steps
+  after the network (:mod:`echo_model.retarget.polish`), batch 1 and batch H, each call paired
+  (interleaved) with the unpolished onnxruntime call so the ratio is under the same load, and
+  the arm / torso error of every pose of ``--data`` at each N.
+The rows above the polish table are the network alone (polish 0), both runtimes.
 Also reports the limb-direction error of learned vs IK on the IK poses so speed is not read
 without accuracy. Usage: python bench/retarget_bench.py [--robots tiago_dual,jvrc1] [--json OUT]
 """
@@ -114,7 +119,36 @@ def stages(rt, world: np.ndarray, horizon: int, repeats: int) -> dict:
     }
 
 
-def bench_robot(name: str, checkpoint, data: str, repeats: int, horizon: int, ik_iters: int, ik_poses: int) -> dict:
+def polish_rows(name: str, checkpoint, world: np.ndarray, steps: list[int], horizon: int, repeats: int) -> list[dict]:
+    """Per N: batch-1 and batch-H time of the onnxruntime retargeter with N polish steps, each
+    paired with the N = 0 call; arm and torso error over all of ``world``."""
+    from echo_model.retarget.evaluate import segment_errors
+    from echo_model.retarget.retargeter import Retargeter
+    from echo_model.retarget.semantics import canonical_joints, to_body_frame
+
+    base = Retargeter.load(checkpoint, robot=name, runtime="onnxruntime", polish=0)
+    local = canonical_joints(to_body_frame(canonical_joints(world)))
+    rng = np.random.default_rng(1)
+    one = [world[i:i + 1] for i in rng.integers(0, len(world), 64)]
+    block = world[:horizon]
+    rows = []
+    for n in steps:
+        rt = Retargeter.load(checkpoint, robot=name, runtime="onnxruntime", polish=n)
+        k = iter(range(10**9))
+        b0_1, t_1 = _time_pair(lambda: base.retarget(one[next(k) % 64]), lambda: rt.retarget(one[next(k) % 64]),
+                               max(repeats // 4, 50))
+        b0_h, t_h = _time_pair(lambda: base.retarget(block), lambda: rt.retarget(block), max(repeats // 10, 20))
+        ang = segment_errors(rt.robot, rt.retarget_local(local).positions, local)
+        rows.append({"polish": n, "runtime": rt.runtime, "batch1": t_1, "batch1_unpolished": b0_1,
+                     "ratio_batch1": t_1["median_ms"] / b0_1["median_ms"], f"batch{horizon}": t_h,
+                     f"batch{horizon}_unpolished": b0_h, f"ratio_batch{horizon}": t_h["median_ms"] / b0_h["median_ms"],
+                     "arms_deg_mean": float(ang[:, :4].mean()), "torso_deg_mean": float(ang[:, 4].mean()),
+                     "poses": int(len(world))})
+    return rows
+
+
+def bench_robot(name: str, checkpoint, data: str, repeats: int, horizon: int, ik_iters: int, ik_poses: int,
+                polish: list[int]) -> dict:
     from echo_model.data.spec import load
     from echo_model.retarget.data import frames_from_sequences
     from echo_model.retarget.evaluate import direction_errors
@@ -122,8 +156,8 @@ def bench_robot(name: str, checkpoint, data: str, repeats: int, horizon: int, ik
     from echo_model.retarget.retargeter import Retargeter
     from echo_model.retarget.semantics import to_body_frame
 
-    rt = Retargeter.load(checkpoint, robot=name)
-    ort = Retargeter.load(checkpoint, robot=name, runtime="onnxruntime")
+    rt = Retargeter.load(checkpoint, robot=name, polish=0)
+    ort = Retargeter.load(checkpoint, robot=name, runtime="onnxruntime", polish=0)
     world = frames_from_sequences(load(data))
     if len(world) < 2 * horizon:
         raise SystemExit(f"{data}: only {len(world)} usable poses, need at least {2 * horizon}")
@@ -158,6 +192,7 @@ def bench_robot(name: str, checkpoint, data: str, repeats: int, horizon: int, ik
         "speedup_vs_ik": ik_1["median_ms"] / learned_1["median_ms"],
         "learned_over_one_fk": learned_1["median_ms"] / fk_1["median_ms"],
         "limb_direction_error_deg_on_ik_poses": {"learned": float(err_learned.mean()), "ik": float(err_ik.mean())},
+        "polish": polish_rows(name, checkpoint, world, polish, horizon, repeats),
     }
 
 
@@ -171,11 +206,13 @@ def main() -> None:
     ap.add_argument("--ik-iters", type=int, default=100)
     ap.add_argument("--ik-poses", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--polish", default="0,1,2,3,5", help="polish step counts to time (comma-separated)")
     ap.add_argument("--json", type=Path, default=None, help="write all results here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    rows = [bench_robot(n.strip(), args.checkpoint, args.data, args.repeats, args.horizon, args.ik_iters, args.ik_poses)
-            for n in args.robots.split(",") if n.strip()]
+    steps = [int(x) for x in args.polish.split(",") if x.strip()]
+    rows = [bench_robot(n.strip(), args.checkpoint, args.data, args.repeats, args.horizon, args.ik_iters, args.ik_poses,
+                        steps) for n in args.robots.split(",") if n.strip()]
     h = args.horizon
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, data {args.data}")
     head = (f"{'robot':<11} {'learned b1 med/p99 ms':>22} {f'learned b{h} ms':>14} {'FK b1 ms':>9} "
@@ -201,6 +238,17 @@ def main() -> None:
         print(f"{'stage':<26} {'torch':>16} {'onnxruntime':>16}")
         for stage, t in r["stages_torch"].items():
             print(f"{stage:<26} {mp(t):>16} {mp(r['stages_onnxruntime'][stage]):>16}")
+    print(f"\npolish: onnxruntime retargeter with N LM steps, each call interleaved with the N=0 call "
+          f"(ms median / p99; ratio = median / median of N=0 in the same pairs); errors over all {args.data} poses")
+    head = (f"{'robot':<11} {'N':>2} {'b1':>16} {'b1 / N=0':>9} {f'b{h}':>16} {f'b{h} / N=0':>10} "
+            f"{'arms deg':>9} {'torso deg':>10}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        for p in r["polish"]:
+            print(f"{r['robot']:<11} {p['polish']:>2} {mp(p['batch1']):>16} {p['ratio_batch1']:>8.2f}x "
+                  f"{mp(p[f'batch{h}']):>16} {p[f'ratio_batch{h}']:>9.2f}x {p['arms_deg_mean']:>9.2f} "
+                  f"{p['torso_deg_mean']:>10.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "torch": torch.__version__,

@@ -13,6 +13,10 @@
   this is not an identity: ``joint_mse_uniform_rad2`` (joint vectors drawn uniformly inside the
   limits) and ``joint_mse_ik_rad2`` (the IK poses below, whose joints that move no segment are
   arbitrary) show what it does not keep.
+* ``polish_iters``: the retargeter's Levenberg–Marquardt steps after the network
+  (:mod:`echo_model.retarget.polish`). Every field above is of the polished output (what the
+  robot is commanded to); with polish on, ``unpolished`` holds the network's own arms summary
+  and joint MSE on the same poses, and ``retarget_ms_per_pose_batched`` includes the polish.
 """
 
 from __future__ import annotations
@@ -84,11 +88,16 @@ def evaluate(retargeter: Retargeter, data: str, robot_poses: int = 5000, seed: i
         "joint_mse_per_joint": {j: float(v) for j, v in zip(robot.joint_names, rt_err.mean(0))},
         "joint_mse_uniform_rad2": mse_uniform,
         "robot_poses": int(robot_poses),
+        "polish_iters": int(retargeter.polish_iters),
         "clamped_values": int(res.clamped),
         "clamped_fraction": float(res.clamped / max(res.positions.size, 1)),
         "retarget_ms_per_pose_batched": 1000.0 * seconds / max(len(local), 1),
         "reference": {"mid_range_pose": summarize(segment_errors(robot, mid, local))},
     }
+    if retargeter.polish_iters:
+        net = retargeter.retarget_network(local).positions
+        net_err = (retargeter.autoencode_robot(net) - net) ** 2
+        out["unpolished"] = {**whole_body(segment_errors(robot, net, local)), "joint_mse_rad2": float(net_err.mean())}
     if ik_poses != 0:
         n = len(local) if ik_poses is None else min(ik_poses, len(local))
         idx = np.sort(rng.choice(len(local), n, replace=False)) if n < len(local) else np.arange(len(local))

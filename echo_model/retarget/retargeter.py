@@ -5,6 +5,9 @@ reference: the model's own modules) and ``onnxruntime`` (the services' choice, ~
 a 45-frame horizon on one CPU thread, bench/retarget_bench.py). There the rot6d features are
 computed in numpy (:func:`rot6d_features`; most of the torch path's time is the per-op cost of
 many small tensors) and the two MLPs with their normalisation run as one ONNX Runtime graph.
+After the network, :data:`DEFAULT_POLISH_ITERS` Levenberg–Marquardt steps on the IK objective
+(:mod:`echo_model.retarget.polish`, numpy, the same on both runtimes) bring the arms from
+~2–6× the per-pose IK error to below it (docs/robots.md "Polish").
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ import torch
 
 from echo_model.retarget import checkpoint as ckpt
 from echo_model.retarget.model import SharedSpace
+from echo_model.retarget.polish import Polisher
 from echo_model.retarget.rotations import _LEVELS, BONE_PARENT, REST_DIRECTIONS, rot6d_to_pose
-from echo_model.retarget.semantics import canonical_joints, to_body_frame
+from echo_model.retarget.semantics import canonical_joints, human_segment_directions, to_body_frame
 from echo_model.robots.registry import get_robot
 from echo_model.robots.urdf import RobotModel
 from protocol.layouts import INTERGEN22_BONES
@@ -28,12 +32,15 @@ log = logging.getLogger("echo_model.retarget.retargeter")
 
 RUNTIMES = ("torch", "onnxruntime")
 RUNTIME_TOLERANCE_RAD = 1e-5  # onnxruntime vs torch, per joint angle (rad, or m for prismatic joints)
+# Levenberg–Marquardt steps toward the six-segment IK objective after the network
+# (echo_model.retarget.polish); chosen on SBU val, docs/robots.md "Polish".
+DEFAULT_POLISH_ITERS = 1
 
 
 @dataclass
 class RetargetResult:
     positions: np.ndarray  # (N, J) float32, rad / m, inside [lower, upper]
-    clamped: int  # how many values were moved onto a limit
+    clamped: int  # how many network outputs were moved onto a limit (before any polish)
 
 
 def _inside_float32(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,10 +169,16 @@ class Retargeter:
     numpy features and :class:`OnnxRuntimeHead` after checking it against torch (within
     :data:`RUNTIME_TOLERANCE_RAD`, else it stays on torch with a warning); the latent-level
     methods (HRI) always use torch.
+
+    ``polish`` Levenberg–Marquardt steps (:class:`echo_model.retarget.polish.Polisher`, numpy)
+    then move the clamped network output toward the per-pose IK objective, inside the limits;
+    0 returns the network's output unchanged. The latent-level methods are never polished.
     """
 
     def __init__(self, model: SharedSpace, robot: RobotModel, device: str = "cpu", meta: dict | None = None,
-                 runtime: str = "torch") -> None:
+                 runtime: str = "torch", polish: int = DEFAULT_POLISH_ITERS) -> None:
+        if polish < 0:
+            raise ValueError(f"retargeter: polish must be >= 0 iterations, got {polish}")
         if runtime not in RUNTIMES:
             raise ValueError(f"retargeter: runtime {runtime!r} is not one of {list(RUNTIMES)}")
         if runtime != "torch" and device != "cpu":
@@ -180,16 +193,18 @@ class Retargeter:
         self._lower_np, self._upper_np = lo, hi
         self.runtime = "torch"
         self._head: OnnxRuntimeHead | None = None
+        self.polish_iters = int(polish)
+        self._polisher = Polisher(robot, lo, hi) if polish else None
         if runtime == "onnxruntime":
             self._use_onnxruntime()
 
     def _use_onnxruntime(self) -> None:
         """Export, check against torch on poses the shared space itself decodes, switch if they agree."""
         head = OnnxRuntimeHead(self.model, self.robot.name, torch.get_num_threads())
-        local = self.check_poses()
-        want = self.retarget_local(local).positions
+        local = canonical_joints(self.check_poses())
+        want = self._network(local).positions
         self._head, self.runtime = head, "onnxruntime"
-        err = float(np.abs(self.retarget_local(local).positions - want).max())
+        err = float(np.abs(self._network(local).positions - want).max())
         if not err <= RUNTIME_TOLERANCE_RAD:
             self._head, self.runtime = None, "torch"
             log.warning("robot %s: onnxruntime joint angles differ from torch by %.2e (> %.0e): keeping torch",
@@ -212,7 +227,8 @@ class Retargeter:
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, robot: str = "tiago_dual",
-             robot_path=None, device: str = "cpu", runtime: str = "torch") -> "Retargeter":
+             robot_path=None, device: str = "cpu", runtime: str = "torch",
+             polish: int = DEFAULT_POLISH_ITERS) -> "Retargeter":
         """Load ``checkpoint`` (None → shipped default) for ``robot`` (URDF via ``robot_path``/search path)."""
         model, robots, meta = ckpt.load(checkpoint, device)
         rm = get_robot(robot, robot_path)
@@ -226,7 +242,7 @@ class Retargeter:
                 f"the loaded config has {list(rm.joint_names)}")
         if not (np.allclose(trained["lower"], rm.lower, atol=1e-6) and np.allclose(trained["upper"], rm.upper, atol=1e-6)):
             log.warning("robot %s: URDF %s limits differ from the checkpoint's; clamping uses the URDF", rm.name, rm.urdf_path)
-        return cls(model, rm, device, meta, runtime)
+        return cls(model, rm, device, meta, runtime, polish)
 
     # ------------------------------------------------------------------ contract
     @property
@@ -254,6 +270,18 @@ class Retargeter:
         """As :meth:`retarget` for poses already in the body frame (derived joints are rebuilt
         from the measured ones first, :func:`canonical_joints`)."""
         local = canonical_joints(np.asarray(local, dtype=np.float32))
+        res = self._network(local)
+        if self._polisher is None or not len(local):
+            return res
+        q = self._polisher.polish(res.positions, human_segment_directions(local), self.polish_iters).positions
+        return RetargetResult(q, res.clamped)
+
+    def retarget_network(self, local: np.ndarray) -> RetargetResult:
+        """As :meth:`retarget_local` without the polish: what the network alone gives."""
+        return self._network(canonical_joints(np.asarray(local, dtype=np.float32)))
+
+    def _network(self, local: np.ndarray) -> RetargetResult:
+        """Canonical body-frame poses → the network's joint angles, clamped (no polish)."""
         if self._head is not None:
             return self._clamp_np(self._head(self._features(local)))
         with torch.inference_mode():

@@ -45,7 +45,9 @@ def _echo_metrics(res: dict) -> None:
         return f"arms {m['limb_direction_error_deg']['mean']:.2f}  {seg}  (deg mean/p90)"
 
     typer.echo(f"{res['robot']}: {res['poses']} poses, latent {res['latent_dim']}, human input {res['human_input']}, "
-               f"clamped {res['clamped_values']}")
+               f"clamped {res['clamped_values']}, polish {res.get('polish_iters', 0)}")
+    if "unpolished" in res:
+        typer.echo(f"  network only  {line(res['unpolished'])}   joint_mse_rad2 {res['unpolished']['joint_mse_rad2']:.5f}")
     typer.echo(f"  learned       {line(res)}")
     if "ik_reference" in res:
         ik = res["ik_reference"]
@@ -172,6 +174,7 @@ def register(app: typer.Typer) -> None:
         ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="Per-pose IK reference on this many poses (default all; 0 skips it)."),
         ik_iters: int = typer.Option(100, "--ik-iters", min=1, help="Adam iterations of the IK reference."),
         seed: int = typer.Option(12345, "--seed", help="Random seed."),
+        polish: Optional[int] = typer.Option(None, "--polish", min=0, help="Levenberg–Marquardt steps after the network (default: the retargeter's; 0 = network only)."),
         robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
         robot_config: Optional[list[Path]] = typer.Option(None, "--robot-config", help="Extra robot config YAML (repeatable)."),
     ) -> None:
@@ -179,11 +182,12 @@ def register(app: typer.Typer) -> None:
         import torch
 
         from echo_model.retarget.evaluate import evaluate
-        from echo_model.retarget.retargeter import Retargeter
+        from echo_model.retarget.retargeter import DEFAULT_POLISH_ITERS, Retargeter
 
         torch.set_num_threads(1)
         _register_configs(robot_config)
-        rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
+        rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path,
+                              polish=DEFAULT_POLISH_ITERS if polish is None else polish)
         res = evaluate(rt_, data, robot_poses=robot_poses, seed=seed, ik_poses=ik_poses, ik_iters=ik_iters)
         res["checkpoint"] = str(checkpoint) if checkpoint else "default"
         if json_out:
