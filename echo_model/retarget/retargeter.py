@@ -194,9 +194,18 @@ class Retargeter:
         self.runtime = "torch"
         self._head: OnnxRuntimeHead | None = None
         self.polish_iters = int(polish)
-        self._polisher = Polisher(robot, lo, hi) if polish else None
+        self._polisher = self._make_polisher(lo, hi) if polish else None
         if runtime == "onnxruntime":
             self._use_onnxruntime()
+
+    def _make_polisher(self, lo: np.ndarray, hi: np.ndarray) -> Polisher | None:
+        """The polish for this robot, or None (with a warning) where its URDF paths are unsupported."""
+        try:
+            return Polisher(self.robot, lo, hi)
+        except ValueError as exc:
+            log.warning("robot %s: no polish (%s); retargeting with the network alone", self.robot.name, exc)
+            self.polish_iters = 0
+            return None
 
     def _use_onnxruntime(self) -> None:
         """Export, check against torch on poses the shared space itself decodes, switch if they agree."""
