@@ -271,14 +271,14 @@ def test_retarget_clamps_and_counts():
 
     robot = get_robot("jvrc1")
     world = _to_world(synthetic_humans(3), 0.4, [0, 1, 2])
-    over = Retargeter(_tiny_space(robot, bias=3.0), robot).retarget(world)  # normalised 3 = beyond upper
+    over = Retargeter(_tiny_space(robot, bias=3.0), robot, polish=0).retarget(world)  # normalised 3 = beyond upper
     assert over.positions.shape == (3, robot.num_joints)
     assert over.clamped == 3 * robot.num_joints
     np.testing.assert_allclose(over.positions, np.broadcast_to(robot.upper, over.positions.shape), rtol=1e-6)
     assert np.all(over.positions <= robot.upper)  # float32 outputs vs float64 URDF limits
-    under = Retargeter(_tiny_space(robot, bias=-3.0), robot).retarget(world)
+    under = Retargeter(_tiny_space(robot, bias=-3.0), robot, polish=0).retarget(world)
     assert under.clamped == 3 * robot.num_joints and np.all(under.positions >= robot.lower)
-    inside = Retargeter(_tiny_space(robot, bias=0.5), robot).retarget(world)
+    inside = Retargeter(_tiny_space(robot, bias=0.5), robot, polish=0).retarget(world)
     assert inside.clamped == 0
     assert np.all(inside.positions >= robot.lower) and np.all(inside.positions <= robot.upper)
 

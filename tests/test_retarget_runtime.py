@@ -20,7 +20,10 @@ ROBOTS = ("tiago_dual", "jvrc1")
 def pairs() -> dict[str, tuple[Retargeter, Retargeter]]:
     if not ck.DEFAULT_CHECKPOINT.is_file():
         pytest.fail(f"shipped checkpoint {ck.DEFAULT_CHECKPOINT} is missing")
-    return {r: (Retargeter.load(None, robot=r), Retargeter.load(None, robot=r, runtime="onnxruntime")) for r in ROBOTS}
+    # polish=0: the runtimes run the network; the polish after it is numpy either way (and can
+    # amplify the runtimes' 1e-6 differences past the tolerance near singular arm poses)
+    return {r: (Retargeter.load(None, robot=r, polish=0), Retargeter.load(None, robot=r, runtime="onnxruntime", polish=0))
+            for r in ROBOTS}
 
 
 def _world_poses(rt: Retargeter, n: int = 64) -> np.ndarray:
@@ -74,7 +77,7 @@ def test_onnxruntime_that_disagrees_stays_on_torch(pairs, monkeypatch):
     ref = pairs["jvrc1"][0]
     real = mod.OnnxRuntimeHead.__call__
     monkeypatch.setattr(mod.OnnxRuntimeHead, "__call__", lambda self, f: real(self, f) + 1e-3)
-    rt = Retargeter(ref.model, ref.robot, runtime="onnxruntime")
+    rt = Retargeter(ref.model, ref.robot, runtime="onnxruntime", polish=0)
     assert rt.runtime == "torch"
     world = _world_poses(ref, 8)
     np.testing.assert_array_equal(rt.retarget(world).positions, ref.retarget(world).positions)
