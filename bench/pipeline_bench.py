@@ -76,6 +76,14 @@ def stop(procs: list[subprocess.Popen]) -> None:
             p.kill()
 
 
+def direct(callback: Any) -> Any:
+    """A callback run on zenoh's receiving thread, as the services' subscribers are
+    (``services.runtime.Service.subscribe``): the bench must not add a thread hop of its own."""
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 def summary(ms: list[float]) -> dict[str, float | int | None]:
     if not ms:
         return {"p50": None, "p99": None, "max": None, "count": 0}
@@ -107,7 +115,7 @@ def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
     """Child process: record receive − send (ns in the payload) for ``seconds``."""
     s = peer(endpoint)
     lat: list[float] = []
-    sub = s.declare_subscriber(key, lambda smp: lat.append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6))
+    sub = s.declare_subscriber(key, direct(lambda smp: lat.append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6)))
     Path(out + ".ready").write_text("1")
     time.sleep(seconds)
     sub.undeclare()
@@ -181,7 +189,7 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         with lock:
             first[kind].setdefault(cap, t)
 
-    subs = [session.declare_subscriber(k, on) for k in
+    subs = [session.declare_subscriber(k, direct(on)) for k in
             (keys.all_skeletons(ns), keys.all_forecasts(ns), keys.robot_target(ns, "tiago_dual"),
              keys.robot_command(ns, "tiago_dual"))]
     try:
@@ -317,7 +325,7 @@ def part2(args: argparse.Namespace, ckpt: str, tmp: Path) -> list[dict]:
                     infers.append(f.timings_ms.get("inference", 0.0))
                     counts[f.scene] = counts.get(f.scene, 0) + 1
 
-            sub = session.declare_subscriber(keys.all_forecasts(ns), on)
+            sub = session.declare_subscriber(keys.all_forecasts(ns), direct(on))
             procs = [spawn(["run", s, "--profile", str(profile)], tmp / f"{s}{n}.log") for s in services]
             try:
                 wait_health(session, ns, set(services), 120)

@@ -400,7 +400,10 @@ class Service:
             else:
                 self._queue.put((handler, msg))
 
-        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        # indirect=False: run on zenoh's receiving thread instead of handing each sample to a
+        # Python thread of its own first; that extra wake-up was most of a hop's p99 here
+        # (one hop at 30 Hz, same run: p99 3.0 ms indirect vs 0.53 ms direct, p50 equal).
+        self._subs.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
 
     def subscribe_raw(self, key: str, handler: Callable[[Any], None]) -> None:
         """Samples without decoding (recorder); handler runs on zenoh's thread."""
