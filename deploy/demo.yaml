@@ -12,10 +12,11 @@ robot: {name: tiago_dual, stands_in_for: p1}   # URDF: ../shared/robots, else ex
 services:
   router:   {}
   ingest:   {source: "synthetic?n=24&seed=7&duration=6", rate_hz: 30}
-  # hri: retarget (default): a retarget service turns p1's forecast into the robot's target. The
-  # alternative `hri: shared` (forecast worker makes the targets, no retarget service) measures
-  # better on the robot's limb directions (SBU test, 12.0 vs 15.5 deg at 0.2 s) but its person-0
-  # forecast is ~2x worse (134 vs 65 mm at 0.2 s: the 12-d shared latent); docs/robots.md.
+  # hri: retarget (default): a retarget service turns p1's forecast into the robot's target (one
+  # polish step on the network's joint angles). The alternative `hri: shared` (the forecast worker
+  # makes the targets, no retarget service) is level on the robot's limb directions (SBU test,
+  # TIAGo++ 11.4 vs 12.3 deg at 0.2 s, within 0.2 deg at 0.5/1.0 s) but its person-0 forecast is
+  # ~2x worse (133 vs 64 mm at 0.2 s: the 12-d shared latent), so the demo retargets; docs/robots.md.
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 200, stale_after_ms: 300}
