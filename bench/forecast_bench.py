@@ -27,10 +27,10 @@ import time
 import numpy as np
 import torch
 
-from echo_model import checkpoint as ckpt_io
-from echo_model.baselines import ARConfig, AutoregressiveBaseline
-from echo_model.model import EchoConfig, EchoModel, count_parameters
-from echo_model.simlpe import SiMLPe, SiMLPeConfig
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast.baselines import ARConfig, AutoregressiveBaseline
+from echo_model.forecast.model import EchoConfig, EchoModel, count_parameters
+from echo_model.forecast.simlpe import SiMLPe, SiMLPeConfig
 
 
 def _obs(b: int, seed: int = 0) -> torch.Tensor:
@@ -44,7 +44,7 @@ class OrtCall:
     """A network exported to ONNX Runtime (the forecast service's CPU default), called like the torch one."""
 
     def __init__(self, model, kind: str, threads: int) -> None:
-        from echo_model.forecaster import OnnxRuntimeModel
+        from echo_model.forecast.forecaster import OnnxRuntimeModel
 
         self.runtime = OnnxRuntimeModel(model, kind, 15, 22, threads=threads)
 

@@ -5,7 +5,7 @@ Compares, in one process and interleaved (so load changes hit all alike), the sh
 
 * ``torch``: eager under ``torch.inference_mode`` (the reference);
 * ``torchscript``: ``torch.jit.trace`` + ``freeze`` of the same call;
-* ``onnxruntime``: the ONNX export run by ONNX Runtime (``echo_model.forecaster.OnnxRuntimeModel``).
+* ``onnxruntime``: the ONNX export run by ONNX Runtime (``echo_model.forecast.forecaster.OnnxRuntimeModel``).
 
 Each runtime's forecasts are compared with torch's (max abs difference, metres; must be <= 1e-4).
 
@@ -36,7 +36,7 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=60)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    from echo_model.forecaster import OnnxRuntimeModel, Forecaster, _Wrapped
+    from echo_model.forecast.forecaster import OnnxRuntimeModel, Forecaster, _Wrapped
 
     f = Forecaster.load(None if args.checkpoint == "default" else args.checkpoint)
     wrapped = _Wrapped(f.model, f.checkpoint.kind).eval()

@@ -47,7 +47,7 @@ def default_size_checkpoint(path: Path) -> Path:
     """An untrained ECHO of the default configuration: what a trained model costs to run."""
     import torch
 
-    from echo_model import checkpoint as ckpt_io
+    from echo_model.forecast import checkpoint as ckpt_io
 
     torch.manual_seed(0)
     cfg = ckpt_io.make_config("echo", {})

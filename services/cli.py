@@ -75,7 +75,7 @@ USER_ERRORS = (
     ("services.launch", "LaunchError"),
     ("services.runtime", "ZenohConnectError"),
     ("echo_model.data.spec", "SpecError"),
-    ("echo_model.checkpoint", "CheckpointError"),
+    ("echo_model.forecast.checkpoint", "CheckpointError"),
     ("echo_model.retarget.checkpoint", "CheckpointError"),
     ("echo_model.recording_io", "RecordingError"),
     ("echo_model.robots.urdf", "RobotModelError"),

@@ -267,7 +267,7 @@ def run_batches(forecaster: Any, jobs: list[Job], max_batch: int) -> Iterator[tu
 
 
 def load_forecaster(cfg: ForecastConfig) -> Any:
-    from echo_model.forecaster import Forecaster
+    from echo_model.forecast.forecaster import Forecaster
 
     runtime = cfg.runtime if cfg.runtime != "auto" else ("onnxruntime" if cfg.device == "cpu" else "torch")
     return Forecaster.load(None if cfg.checkpoint in ("", "default") else cfg.checkpoint, device=cfg.device,

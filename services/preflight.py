@@ -206,7 +206,7 @@ def _checkpoints(profile: Profile, names: list[str]) -> Iterable[tuple[str, str]
         key = f"services.{name}.checkpoint"
         try:
             if isinstance(cfg, ForecastConfig):
-                from echo_model import checkpoint as ckpt_io
+                from echo_model.forecast import checkpoint as ckpt_io
 
                 ckpt_io.load(ckpt_io.DEFAULT_ECHO if cfg.checkpoint in ("", "default") else cfg.checkpoint)
                 if cfg.hri == "shared" and profile.robot is not None:

@@ -189,7 +189,7 @@ def tiny_echo_checkpoint(path: Path, seed: int = 0) -> Path:
     """
     import torch
 
-    from echo_model import checkpoint as ckpt_io
+    from echo_model.forecast import checkpoint as ckpt_io
 
     cfg = ckpt_io.make_config("echo", dict(TINY_ECHO))
     torch.manual_seed(seed)

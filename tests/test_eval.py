@@ -11,8 +11,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from echo_model import checkpoint as ckpt_io
-from echo_model.evaluate import default_horizons, evaluate
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast.evaluate import default_horizons, evaluate
 from echo_model.data.spec import shared_dir
 
 torch.set_num_threads(1)

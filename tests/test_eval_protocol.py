@@ -10,10 +10,10 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from echo_model import checkpoint as ckpt_io
-from echo_model import evaluate as ev
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast import evaluate as ev
 from echo_model.data.spec import SpecError, load
-from echo_model.text import HELDOUT_PARAPHRASES, TRAIN_PARAPHRASES
+from echo_model.forecast.text import HELDOUT_PARAPHRASES, TRAIN_PARAPHRASES
 
 torch.set_num_threads(1)
 
@@ -42,7 +42,7 @@ def _write_clips(folder: Path, n: int = 4) -> list:
 
 @pytest.fixture(scope="module")
 def encoder():
-    from echo_model.text import TextEncoder
+    from echo_model.forecast.text import TextEncoder
 
     return TextEncoder()
 
@@ -166,7 +166,7 @@ def test_intervals_contain_the_mean_and_per_label_sums_match(tmp_path, encoder):
         assert alone["windows"] == r["label_windows"][label]
     seqs = load(f"npz:{tmp_path / 'clips'}")
     from echo_model.data.windows import make_windows
-    from echo_model.metrics import error_sums
+    from echo_model.forecast.metrics import error_sums
 
     win = make_windows(seqs, 15, 30, fps=30)
     sums = error_sums(win.obs[:, :, -1:].repeat(30, axis=2), win.fut, win.fut_valid)["JPE"]

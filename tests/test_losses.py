@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from echo_model.losses import LossWeights, bone_loss, bone_lengths, echo_loss, interaction_loss, joint_weights, pose_mse
+from echo_model.forecast.losses import LossWeights, bone_loss, bone_lengths, echo_loss, interaction_loss, joint_weights, pose_mse
 from protocol.layouts import bone_lengths as np_bone_lengths
 
 

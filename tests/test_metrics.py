@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from echo_model.baselines import MLPBaseline, MLPConfig, ARConfig, AutoregressiveBaseline, constant_velocity, zero_velocity
-from echo_model.metrics import errors_mm, horizon_indices
+from echo_model.forecast.baselines import MLPBaseline, MLPConfig, ARConfig, AutoregressiveBaseline, constant_velocity, zero_velocity
+from echo_model.forecast.metrics import errors_mm, horizon_indices
 
 
 def _zeros(n=1, p=2, h=3):

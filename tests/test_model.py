@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from echo_model.model import ABLATIONS, EchoConfig, EchoModel, PoseDecoder, PoseEncoder, ablation, dct_matrix, person_frame, to_frame
+from echo_model.forecast.model import ABLATIONS, EchoConfig, EchoModel, PoseDecoder, PoseEncoder, ablation, dct_matrix, person_frame, to_frame
 
 torch.set_num_threads(1)
 
@@ -90,8 +90,8 @@ def test_each_ablation_switch_changes_the_computation(name):
 
 
 def test_no_l_ind_is_a_loss_switch():
-    from echo_model.losses import LossWeights
-    from echo_model.train import TrainConfig, _loss_weights
+    from echo_model.forecast.losses import LossWeights
+    from echo_model.forecast.train import TrainConfig, _loss_weights
 
     cfg = TrainConfig(data=["x"], out="y")
     assert _loss_weights(cfg, ablation("no_l_ind")).ind == 0.0
@@ -221,7 +221,7 @@ def test_config_round_trip_and_unknown_key():
 
 
 def test_simlpe_and_echo_with_simlpe_path_start_as_zero_velocity_and_keep_invariance():
-    from echo_model.simlpe import SiMLPe, SiMLPeConfig
+    from echo_model.forecast.simlpe import SiMLPe, SiMLPeConfig
 
     obs = _skeleton_batch(3)
     last = obs[:, :, -1:].expand(-1, -1, 45, -1, -1)

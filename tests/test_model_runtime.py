@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from echo_model import checkpoint as ckpt_io
-from echo_model.forecaster import Forecaster
-from echo_model.text import TEXT_DIM, TextEncoder, normalise
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast.forecaster import Forecaster
+from echo_model.forecast.text import TEXT_DIM, TextEncoder, normalise
 
 torch.set_num_threads(1)
 
@@ -101,7 +101,7 @@ def test_forecaster_never_reencodes_a_known_intent(tmp_path, monkeypatch):
 
 
 def test_the_intent_cache_is_bounded():
-    from echo_model.text import TextEncoder
+    from echo_model.forecast.text import TextEncoder
 
     enc = TextEncoder(max_cache=3)
     for text in ["a", "b", "c", "d"]:

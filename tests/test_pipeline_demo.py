@@ -8,7 +8,7 @@ import subprocess
 import pytest
 
 from helpers import cli_command, free_port
-from echo_model import checkpoint as ckpt_io
+from echo_model.forecast import checkpoint as ckpt_io
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 

@@ -131,7 +131,7 @@ def test_scheduler_single_person_mode_and_intents():
 
 @pytest.fixture(scope="module")
 def tiny_forecaster(tmp_path_factory):
-    from echo_model.forecaster import Forecaster
+    from echo_model.forecast.forecaster import Forecaster
 
     return Forecaster.load(tiny_echo_checkpoint(tmp_path_factory.mktemp("ck") / "echo.pt"))
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from echo_model import checkpoint as ckpt_io
+from echo_model.forecast import checkpoint as ckpt_io
 from echo_model.data.types import InteractionSequence
 from echo_model.data.windows import make_windows
-from echo_model.losses import bone_lengths
-from echo_model.train import TrainConfig, augment, lr_lambda, train
+from echo_model.forecast.losses import bone_lengths
+from echo_model.forecast.train import TrainConfig, augment, lr_lambda, train
 
 torch.set_num_threads(1)
 
@@ -139,7 +139,7 @@ def test_cli_train_on_a_tiny_synthetic_spec(tmp_path):
 
 
 def test_speed_resample_plays_windows_faster_or_slower():
-    from echo_model.train import speed_resample
+    from echo_model.forecast.train import speed_resample
 
     t = torch.arange(20, dtype=torch.float32)
     seq = torch.zeros(2, 1, 20, 22, 3)
@@ -155,7 +155,7 @@ def test_speed_resample_plays_windows_faster_or_slower():
 
 
 def test_simlpe_trains_with_its_own_loss_and_ema_resumes_exactly(tmp_path):
-    from echo_model.train import default_loss
+    from echo_model.forecast.train import default_loss
 
     assert default_loss("simlpe").vel == 1.0 and default_loss("simlpe").l2 and default_loss("echo").vel == 0.0
     kw = dict(model="simlpe", model_config={"n_blocks": 2}, ema=0.9, augment=True, speed=0.2, root_shift=0.02, lr=3e-4)
@@ -169,8 +169,8 @@ def test_simlpe_trains_with_its_own_loss_and_ema_resumes_exactly(tmp_path):
 
 
 def test_echo_with_simlpe_path_trains_and_paraphrases_are_used(tmp_path):
-    from echo_model.text import TextEncoder, TRAIN_PARAPHRASES
-    from echo_model.train import to_batches
+    from echo_model.forecast.text import TextEncoder, TRAIN_PARAPHRASES
+    from echo_model.forecast.train import to_batches
 
     w = _windows(2)
     w[0].labels = ["hugging"] * len(w[0])
@@ -186,7 +186,7 @@ def test_echo_with_simlpe_path_trains_and_paraphrases_are_used(tmp_path):
 
 
 def test_init_path_starts_echo_as_the_trained_simlpe(tmp_path):
-    from echo_model.simlpe import SiMLPe
+    from echo_model.forecast.simlpe import SiMLPe
 
     train(_cfg(tmp_path, model="simlpe", model_config={"n_blocks": 2}, epochs=1, out=str(tmp_path / "s.pt"), lr=1e-2),
           windows=_windows(1))
@@ -211,8 +211,8 @@ def test_init_path_starts_echo_as_the_trained_simlpe(tmp_path):
 
 
 def test_gate_ramp_is_the_grid_point_with_the_lowest_val_error_and_is_written_to_the_checkpoint(tmp_path):
-    from echo_model.text import TextEncoder
-    from echo_model.train import RAMP_OFFSETS, RAMP_SLOPES, choose_gate_ramp, masked_jpe_mm, to_batches
+    from echo_model.forecast.text import TextEncoder
+    from echo_model.forecast.train import RAMP_OFFSETS, RAMP_SLOPES, choose_gate_ramp, masked_jpe_mm, to_batches
 
     cfg = dict(TINY, use_dct=True, simlpe_path=True, simlpe_blocks=1, path_gate=True)
     first = train(TrainConfig(**{**_cfg(tmp_path).__dict__, "epochs": 1, "model_config": cfg}), windows=_windows())

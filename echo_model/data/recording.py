@@ -308,11 +308,11 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
     horizon runs past the end of the recording (or whose history is shorter than observe_s), or
     whose future crosses a switch between source clips (``SkeletonFrame.source`` changes), are
     skipped: ``skipped`` counts them, ``recording.skipped`` says why. Errors are in mm, per
-    ``echo_model.metrics``; the JSON is ``echo-hri eval``'s plus a ``recording`` section.
+    ``echo_model.forecast.metrics``; the JSON is ``echo-hri eval``'s plus a ``recording`` section.
     """
-    from echo_model.baselines import constant_velocity, zero_velocity
-    from echo_model.evaluate import DEFAULT_HORIZONS_S
-    from echo_model.metrics import errors_mm, horizon_indices
+    from echo_model.forecast.baselines import constant_velocity, zero_velocity
+    from echo_model.forecast.evaluate import DEFAULT_HORIZONS_S
+    from echo_model.forecast.metrics import errors_mm, horizon_indices
 
     if not observe_s > 0:
         raise ValueError(f"observe_s must be > 0, got {observe_s}")

@@ -24,7 +24,7 @@ import logging
 import numpy as np
 import torch
 
-from echo_model.metrics import errors_mm, horizon_indices
+from echo_model.forecast.metrics import errors_mm, horizon_indices
 from echo_model.retarget.retargeter import Retargeter
 from echo_model.retarget.semantics import angle_deg, human_segment_directions, robot_segment_directions, to_body_frame
 from echo_model.retarget.shared_forecast import SharedForecaster, facing
@@ -64,7 +64,7 @@ def hri_windows(spec: str, horizons_s: list[float] | None, stride: int = 1):
     from echo_model.data.resample import resample
     from echo_model.data.spec import load
     from echo_model.data.windows import make_windows
-    from echo_model.evaluate import default_horizons
+    from echo_model.forecast.evaluate import default_horizons
 
     seqs = [resample(s, FPS) for s in load(spec)]
     if not seqs:

@@ -8,7 +8,7 @@ turns the forecast token into a pose or into joint angles (clamped into the limi
 sees human–human data only; a robot added to the shared space later forecasts with no
 retraining here, because both sides meet in the latent.
 
-The ECHO trunk (:class:`echo_model.model.EchoModel`) runs unchanged on these tokens (packed as
+The ECHO trunk (:class:`echo_model.forecast.model.EchoModel`) runs unchanged on these tokens (packed as
 (K, 3) "joints", its person-frame and centring switched off: the scene frame is applied here,
 before the frozen encoders), with its residual to the last observed token.
 
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import EchoConfig, EchoModel, WindowConfig, from_frame, person_frame, to_frame
+from echo_model.forecast.model import EchoConfig, EchoModel, WindowConfig, from_frame, person_frame, to_frame
 from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.semantics import canonical_joints
 from protocol.layouts import J

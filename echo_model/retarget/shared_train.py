@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from echo_model.model import to_frame
+from echo_model.forecast.model import to_frame
 from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 

@@ -82,7 +82,7 @@ def register(app: typer.Typer) -> None:
         """Train ECHO (or the mlp/ar baseline) on data specs; writes a checkpoint each epoch."""
         from dataclasses import replace
 
-        from echo_model.train import TrainConfig, default_loss, train as run_train
+        from echo_model.forecast.train import TrainConfig, default_loss, train as run_train
 
         specs = [s.strip() for s in data.split(";") if s.strip()]
         if not specs:
@@ -131,7 +131,7 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> None:
         """Evaluate ECHO vs Zero-/Constant-Velocity, siMLPe and the MLP baseline (errors in mm, 95 % CI over clips)."""
-        from echo_model.evaluate import evaluate, format_table, plot, write_json
+        from echo_model.forecast.evaluate import evaluate, format_table, plot, write_json
         from echo_model.progress import Progress
 
         hs = None

@@ -363,7 +363,7 @@ def register(app: typer.Typer) -> None:
         model, _ = st.load(shared, rt_.model)
         fc = None
         if (echo or "").lower() != "none":
-            from echo_model.forecaster import Forecaster
+            from echo_model.forecast.forecaster import Forecaster
 
             fc = Forecaster.load(echo)
         res = evaluate_hri(rt_, model, data, fc, stride=stride)

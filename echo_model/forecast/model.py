@@ -283,7 +283,7 @@ class EchoModel(nn.Module):
         self.refine_1 = nn.ModuleList(CrossBlock(d, c.n_heads, c.ff_mult, c.dropout) for _ in range(c.n_refine))
         self.out_norm = nn.LayerNorm(d)
         if c.simlpe_path:
-            from echo_model.simlpe import SiMLPeCore
+            from echo_model.forecast.simlpe import SiMLPeCore
 
             self.simlpe = SiMLPeCore(c.num_joints, c.observe, c.horizon, c.simlpe_blocks)
             if c.path_gate:
@@ -307,7 +307,7 @@ class EchoModel(nn.Module):
         last = x[:, :, -1:]  # (B, P, 1, J, 3)
         base = None
         if c.simlpe_path:
-            from echo_model.simlpe import residual_forecast
+            from echo_model.forecast.simlpe import residual_forecast
 
             base = residual_forecast(self.simlpe, obs)  # (B, P, H, J, 3) world, each person alone
             if c.person_frame:

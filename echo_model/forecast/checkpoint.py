@@ -16,14 +16,14 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from echo_model.baselines import ARConfig, AutoregressiveBaseline, MLPBaseline, MLPConfig
-from echo_model.model import EchoConfig, EchoModel
-from echo_model.simlpe import SiMLPe, SiMLPeConfig
+from echo_model.forecast.baselines import ARConfig, AutoregressiveBaseline, MLPBaseline, MLPConfig
+from echo_model.forecast.model import EchoConfig, EchoModel
+from echo_model.forecast.simlpe import SiMLPe, SiMLPeConfig
 
-log = logging.getLogger("echo_model.checkpoint")
+log = logging.getLogger("echo_model.forecast.checkpoint")
 
 FORMAT_VERSION = 1
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 DEFAULT_ECHO = WEIGHTS_DIR / "echo_default.pt"
 DEFAULT_MLP = WEIGHTS_DIR / "mlp_default.pt"
 DEFAULT_SIMLPE = WEIGHTS_DIR / "simlpe_default.pt"
@@ -76,7 +76,7 @@ def build_model(kind: str, config) -> nn.Module:
 
 def code_version() -> str:
     """``git describe --always --dirty`` of the checkout, or "unknown" outside git."""
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     try:
         out = subprocess.run(
             ["git", "describe", "--always", "--dirty", "--tags"], cwd=repo, capture_output=True, text=True, timeout=5

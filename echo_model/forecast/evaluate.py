@@ -29,10 +29,10 @@ import numpy as np
 
 from echo_model.progress import QUIET, Progress
 
-from echo_model.baselines import constant_velocity, zero_velocity
-from echo_model.metrics import error_sums, horizon_indices
+from echo_model.forecast.baselines import constant_velocity, zero_velocity
+from echo_model.forecast.metrics import error_sums, horizon_indices
 
-log = logging.getLogger("echo_model.evaluate")
+log = logging.getLogger("echo_model.forecast.evaluate")
 
 DEFAULT_HORIZONS_S = (0.2, 0.5, 1.0, 1.5)
 FPS = 30.0
@@ -60,7 +60,7 @@ def default_horizons(durations_s: list[float], observe_s: float) -> list[float]:
 def _predict(model, obs: np.ndarray, texts: list[str | None], horizon: int, text_encoder, batch_size: int = 256) -> np.ndarray:
     import torch
 
-    from echo_model.model import EchoModel
+    from echo_model.forecast.model import EchoModel
 
     out = []
     with torch.inference_mode():
@@ -116,7 +116,7 @@ class Scores:
 
 def window_texts(w, intent: str) -> list[str | None]:
     """The intent text each window is given under ``intent`` (see the module docstring)."""
-    from echo_model.text import HELDOUT_PARAPHRASES
+    from echo_model.forecast.text import HELDOUT_PARAPHRASES
 
     if intent == "label":
         return [t or None for t in w.texts]
@@ -170,11 +170,11 @@ def evaluate(
         path = spec.strip()[len("mcap:"):]
         return EvalResult(evaluate_recording(path, horizons_s=horizons_s, observe_s=observe_s), [])
 
-    from echo_model import checkpoint as ckpt_io
+    from echo_model.forecast import checkpoint as ckpt_io
     from echo_model.data.resample import resample
     from echo_model.data.spec import load
     from echo_model.data.windows import make_windows
-    from echo_model.text import TextEncoder
+    from echo_model.forecast.text import TextEncoder
 
     warnings: list[str] = []
     # One step per stage: the data, then each method (the model runs dominate on a CPU).

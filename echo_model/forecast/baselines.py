@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import TemporalMLP, WindowConfig, dct_matrix, from_frame, person_frame, to_frame
+from echo_model.forecast.model import TemporalMLP, WindowConfig, dct_matrix, from_frame, person_frame, to_frame
 
 
 def _check_obs(obs, fn: str) -> None:

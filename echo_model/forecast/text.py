@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-log = logging.getLogger("echo_model.text")
+log = logging.getLogger("echo_model.forecast.text")
 
 TEXT_DIM = 384
 

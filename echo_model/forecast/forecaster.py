@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from echo_model import checkpoint as ckpt_io
-from echo_model.text import TEXT_DIM, TextEncoder, normalise
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast.text import TEXT_DIM, TextEncoder, normalise
 
-log = logging.getLogger("echo_model.forecaster")
+log = logging.getLogger("echo_model.forecast.forecaster")
 INTENT_CACHE = 1024  # distinct intent texts whose embeddings are kept
 RUNTIMES = ("torch", "onnxruntime")
 RUNTIME_TOLERANCE_M = 1e-4  # an exported graph must forecast within this of torch

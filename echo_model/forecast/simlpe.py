@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from echo_model.model import WindowConfig, dct_matrix, from_frame, person_frame, to_frame
+from echo_model.forecast.model import WindowConfig, dct_matrix, from_frame, person_frame, to_frame
 
 
 @dataclass(frozen=True)

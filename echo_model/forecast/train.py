@@ -27,11 +27,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from echo_model import checkpoint as ckpt_io
-from echo_model.losses import LossWeights, echo_loss
+from echo_model.forecast import checkpoint as ckpt_io
+from echo_model.forecast.losses import LossWeights, echo_loss
 from protocol.layouts import INTERGEN22_JOINTS
 
-log = logging.getLogger("echo_model.train")
+log = logging.getLogger("echo_model.forecast.train")
 
 FPS = 30.0
 
@@ -144,7 +144,7 @@ def _check_windows(parts, model_cfg) -> None:
 
 def to_batches(parts, text_encoder, paraphrases: bool = False) -> Batches:
     """Stack windows; with ``paraphrases`` a window of a known class may use any of its training paraphrases."""
-    from echo_model.text import TRAIN_PARAPHRASES, normalise
+    from echo_model.forecast.text import TRAIN_PARAPHRASES, normalise
 
     obs = np.concatenate([w.obs for w in parts])
     texts = [normalise(t) for w in parts for t in w.texts]
@@ -266,7 +266,7 @@ def _masked_jpe_mm(pred: Tensor, data: Batches) -> float:
 
 def _val_predictions(model, data: Batches, device: str, batch_size: int = 256) -> Tensor:
     """The model's forecasts of every window of ``data`` (no text dropout); leaves it in train mode."""
-    from echo_model.model import EchoModel
+    from echo_model.forecast.model import EchoModel
 
     kw = {"need_ind": False} if isinstance(model, EchoModel) else {}
     model.eval()
@@ -293,7 +293,7 @@ def train(cfg: TrainConfig, text_encoder=None, windows=None, val_windows=None) -
     ``windows``/``val_windows`` (lists of ``data.windows.Windows``) replace loading
     ``cfg.data``/``cfg.val_data`` (used by tests and scripts that build windows themselves).
     """
-    from echo_model.text import TextEncoder
+    from echo_model.forecast.text import TextEncoder
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

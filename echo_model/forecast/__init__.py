@@ -1,0 +1,1 @@
+"""The forecaster: ECHO and its peers (networks, losses, training, evaluation, checkpoints, inference)."""
