@@ -40,7 +40,9 @@ def control():
         robot = get_robot("tiago_dual")
     except UrdfNotFoundError as exc:
         pytest.skip(str(exc))
-    smoother = JointSmoother(JointLimits.from_robot(robot), 1 / 100, SmootherConfig(stale_after_s=1.0),
+    # A 10 Hz control period: the tests place targets half a period before a slot, and that
+    # half period (50 ms) must outlast one cycle even on a loaded machine (5 ms did not, 1 in 4).
+    smoother = JointSmoother(JointLimits.from_robot(robot), 1 / 10, SmootherConfig(stale_after_s=1.0),
                              log_rejections=False)
     return _Controller(_Svc(StatsCollector("smooth")), smoother, TargetMailbox(), robot.name, _Publisher(),
                        "echo/t/robot/tiago_dual/target")
