@@ -139,31 +139,44 @@ class DirectionKinematics:
         self._constants(robot)
 
     def _constants(self, robot: RobotModel) -> None:
-        """Per-frame constants as arrays, frames grouped by tree depth (one batched product per depth)."""
+        """Per-frame constants as arrays. Frames are stored by tree depth (``order``), so each
+        depth is one contiguous slice and one batched 4x4 product whose parents are a slice too
+        where the tree allows (arm chains, a shared torso)."""
         n = len(self.steps)
-        root = n  # a virtual identity frame at index n
-        self.parent = np.array([s.parent if s.parent >= 0 else root for s in self.steps], dtype=np.int64)
         depth = np.zeros(n, np.int64)
         for f, s in enumerate(self.steps):  # parents come before children
             depth[f] = 0 if s.parent < 0 else depth[s.parent] + 1
-        self.levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if n else []
-        self.cols = np.array([s.col for s in self.steps], dtype=np.int64)
-        self.prismatic = np.array([s.prismatic for s in self.steps])
-        self.c_rot = np.array([s.rot for s in self.steps]).reshape(n, 3, 3)
-        self.c_pos = np.array([s.pos for s in self.steps]).reshape(n, 3)
-        self.c_axis = np.einsum("fij,fj->fi", self.c_rot, np.array([s.axis for s in self.steps]).reshape(n, 3))
+        order = np.argsort(depth, kind="stable")  # stored slot -> step index
+        self._order = order
+        slot = np.empty(n + 1, np.int64)  # step index (n = the root) -> stored slot
+        slot[order], slot[n] = np.arange(n), n
+        parent = np.array([s.parent if s.parent >= 0 else n for s in self.steps], dtype=np.int64)
+        bounds = np.searchsorted(depth[order], np.arange(int(depth.max()) + 2)) if n else np.zeros(1, np.int64)
+        self._levels = [(int(a), int(b), _as_slice(slot[parent[order[a:b]]])) for a, b in zip(bounds[1:-1], bounds[2:])]
+        prismatic = np.array([s.prismatic for s in self.steps], bool)
+        axis = np.array([s.axis for s in self.steps]).reshape(n, 3)
+        rot = np.array([s.rot for s in self.steps]).reshape(n, 3, 3)
         kx = np.zeros((n, 3, 3))
-        for f, s in enumerate(self.steps):
-            k = s.axis
+        for f, k in enumerate(axis):
             kx[f] = [[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]]
-        kx[self.prismatic] = 0.0
-        self.kx, self.kx2 = kx, kx @ kx
+        kx[prismatic] = 0.0
+        # local(θ) = C0 + sin θ · A + (1 - cos θ) · B + θ · P, as 4x4 (slot n: the root, identity)
+        c0, a, b = (np.zeros((n + 1, 4, 4)) for _ in range(3))
+        c0[:n, :3, :3], c0[:n, :3, 3], c0[:, 3, 3] = rot, np.array([s.pos for s in self.steps]).reshape(n, 3), 1.0
+        a[:n, :3, :3], b[:n, :3, :3] = rot @ kx, rot @ kx @ kx
+        keep = np.append(order, n)
+        self._c0, self._a, self._b = c0[keep], a[keep], b[keep]
+        ps = np.flatnonzero(prismatic[order])  # slots of prismatic joints: translation θ · R ω
+        self._p = (ps.tolist(), np.einsum("fij,fj->fi", rot, axis)[order[ps]]) if len(ps) else None
+        self._cols = np.append(np.array([s.col for s in self.steps], dtype=np.int64)[order], 0)  # root: any column
+        self.cols = np.array([s.col for s in self.steps], dtype=np.int64)
+        self.prismatic = prismatic
         anc = np.zeros((n + 1, n), bool)  # anc[f, k]: frame k's joint moves frame f (row n: the root)
         for f, s in enumerate(self.steps):
             anc[f, f] = True
             if s.parent >= 0:
                 anc[f] |= anc[s.parent]
-        self.link_frame = np.array([f if f >= 0 else root for f, _, _ in self.links], dtype=np.int64)
+        self._link_slots = slot[[f if f >= 0 else n for f, _, _ in self.links]]
         self.link_tf = np.zeros((len(self.links), 4, 4))
         for i, (_, r, t) in enumerate(self.links):
             self.link_tf[i, :3, :3], self.link_tf[i, :3, 3], self.link_tf[i, 3, 3] = r, t, 1.0
@@ -171,65 +184,112 @@ class DirectionKinematics:
         up_root = self.b2r.T @ np.array([0.0, 1.0, 0.0])
         rz, _ = self.link_poses(np.zeros((1, robot.num_joints)))
         self.axis0 = np.einsum("kji,j->ki", rz[0, :2], up_root)  # torso/head: R0ᵀ up, per link
+        # One column per semantic link: torso/head (R_link axis0, 0) gives the link's up axis,
+        # arm links (t_link, 1) their origin.
+        self._link_vec = np.zeros((len(self.links), 4, 1))
+        self._link_vec[:2, :3, 0] = np.einsum("kij,kj->ki", self.link_tf[:2, :3, :3], self.axis0)
+        self._link_vec[2:, :3, 0], self._link_vec[2:, 3, 0] = self.link_tf[2:, :3, 3], 1.0
         # Columns: path joints whose derivative is not zero everywhere (drops a wrist link's own
         # joint, TIAGo's lift: they move no scored direction).
-        self.active = np.arange(n)
-        self.link_anc = anc[self.link_frame]
+        self._set_active(np.arange(n), anc, axis)
         q = np.random.default_rng(0).uniform(robot.lower, robot.upper, size=(16, robot.num_joints))
         _, jac = self.directions(q)
-        self.active = np.flatnonzero(np.abs(jac).max(axis=(0, 1, 2)) > 1e-9)
-        self.link_anc = anc[self.link_frame][:, self.active]
-        self.active_cols = self.cols[self.active]
+        self._set_active(np.flatnonzero(np.abs(jac).max(axis=(0, 1, 2)) > 1e-9), anc, axis)
+
+    def _set_active(self, active: np.ndarray, anc: np.ndarray, axis: np.ndarray) -> None:
+        """Jacobian constants for the columns ``active`` (step indices)."""
+        self.active, self.active_cols = active, self.cols[active]
+        link_anc = anc[np.array([f if f >= 0 else len(self.steps) for f, _, _ in self.links])][:, active]  # (8, C)
+        rev = ~self.prismatic[active]
+        # Gather links and active frames at once; per active frame (axis, 0) → ω, (0, 0, 0, 1) → o.
+        self._jac_slots = np.concatenate([self._link_slots, self._slot_of(active)])
+        vec = np.zeros((len(self._jac_slots), 4, 2))
+        vec[:len(self.links), :, :1] = self._link_vec
+        vec[len(self.links):, :3, 0], vec[len(self.links):, 3, 1] = axis[active], 1.0
+        self._jac_vec = vec
+        a_anc, b_anc = link_anc[_LIMB_A], link_anc[_LIMB_B]  # (4, C)
+        self._lever_from_v = a_anc.T[:, :, None]  # (C, 4, 1): the joint moves both ends: lever = v
+        mask = np.concatenate([b_anc, link_anc[:2] & rev], axis=0).T  # (C, 6): column moves segment
+        self._jac_mask = mask[..., None].astype(np.float64)
+        only_b = np.concatenate([b_anc & ~a_anc, np.zeros((2, len(active)), bool)]).T  # prismatic: dv = ω, axes fixed
+        self._prism = None if rev.all() else (~rev[:, None, None], only_b[..., None].astype(np.float64))
+
+    def _slot_of(self, frames: np.ndarray) -> np.ndarray:
+        """Step indices → stored (depth-order) slots."""
+        inv = np.empty(len(self.steps), np.int64)
+        inv[self._order] = np.arange(len(self.steps))
+        return inv[frames]
 
     # ------------------------------------------------------------------ FK
-    def _frames(self, q: np.ndarray):
-        """Joint frames as (N, F+1, 4, 4) root-frame transforms (index F = the root) and world
-        joint axes (N, F, 3): one batched 4x4 product per tree depth."""
-        n, nf = q.shape[0], len(self.steps)
-        th = q[:, self.cols]
-        local = np.zeros((n, nf, 4, 4))
-        m = np.eye(3) + np.sin(th)[..., None, None] * self.kx + (1.0 - np.cos(th))[..., None, None] * self.kx2
-        local[..., :3, :3] = self.c_rot @ m  # origin rotation, then the joint's motion
-        local[..., :3, 3] = self.c_pos + np.where(self.prismatic[:, None], self.c_axis * th[..., None], 0.0)
-        local[..., 3, 3] = 1.0
-        tf = np.empty((n, nf + 1, 4, 4))
-        tf[:, nf] = np.eye(4)
-        for idx in self.levels:
-            tf[:, idx] = tf[:, self.parent[idx]] @ local[:, idx]
-        axes = (tf[:, self.parent, :3, :3] @ self.c_axis[..., None])[..., 0]
-        return tf, axes
-
-    def _links(self, q: np.ndarray):
-        tf, axes = self._frames(q)
-        lt = tf[:, self.link_frame] @ self.link_tf
-        return lt[..., :3, :3], lt[..., :3, 3], tf[:, :-1, :3, 3], axes
+    def _frames(self, q: np.ndarray) -> np.ndarray:
+        """(N, F+1, 4, 4) root-frame joint frames in stored (depth) order, slot F = the root:
+        local transforms from constants, then one batched product per tree depth."""
+        th = q[:, self._cols][..., None, None]
+        tf = self._c0 + np.sin(th) * self._a
+        tf += (1.0 - np.cos(th)) * self._b
+        if self._p is not None:
+            for f, t in zip(*self._p):  # TIAGo's lift: one
+                tf[:, f, :3, 3] += th[:, f, 0] * t
+        for a, b, par in self._levels:
+            tf[:, a:b] = tf[:, par] @ tf[:, a:b]
+        return tf
 
     def link_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 8, 3, 3) rotations and (N, 8, 3) origins of the semantic links, URDF root frame."""
-        lr, lp, _, _ = self._links(np.asarray(q, np.float64))
-        return lr, lp
+        lt = self._frames(np.asarray(q, np.float64))[:, self._link_slots] @ self.link_tf
+        return lt[..., :3, :3], lt[..., :3, 3]
 
     # ------------------------------------------------------------------ directions + Jacobian
     def directions(self, q: np.ndarray, jacobian: bool = True):
         """(N, J) → (N, 6, 3) segment directions (root frame) and, with ``jacobian``, (N, 6, 3, C)
         their derivatives by the active joints (column c = joint ``active_cols[c]``)."""
-        lr, lp, o, w = self._links(q)
-        v = lp[:, _LIMB_B] - lp[:, _LIMB_A]  # (N, 4, 3)
+        dirs, jt = self.directions_jt(q, jacobian)
+        return dirs, None if jt is None else jt.reshape(len(q), -1, 6, 3).transpose(0, 2, 3, 1)
+
+    def directions_jt(self, q: np.ndarray, jacobian: bool = True):
+        """As :meth:`directions` with the Jacobian transposed and flat, (N, C, 18): the layout
+        the normal equations want (JᵀJ as one batched matmul)."""
+        tf = self._frames(q)
+        if not jacobian:
+            lv = (tf[:, self._link_slots] @ self._link_vec)[..., :3, 0]  # (N, 8, 3)
+            return self._dirs(lv)[0], None
+        g = tf[:, self._jac_slots] @ self._jac_vec  # (N, 8 + C, 4, 2)
+        nl = len(self.links)
+        lv, w, o = g[:, :nl, :3, 0], g[:, nl:, None, :3, 0], g[:, nl:, None, :3, 1]  # w, o: (N, C, 1, 3)
+        dirs, d, norm = self._dirs(lv)
+        arm = lv[:, 2:]
+        y = np.empty((len(q), w.shape[1], 6, 3))  # lever per (column, segment); torso/head: the axis
+        np.subtract(arm[:, None, _LIMB_B - 2], o, out=y[:, :, :4])
+        np.copyto(y[:, :, :4], (arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2])[:, None], where=self._lever_from_v)
+        y[:, :, 4:] = dirs[:, None, 4:]
+        dp = _cross(w, y)
+        dp *= self._jac_mask
+        if self._prism is not None:
+            dp = np.where(self._prism[0], w * self._prism[1], dp)
+        # limbs, d/dθ of v/|v|: (dv - d (dv·d)) / |v|, in place (torso/head rows are ω × axis as they are)
+        dv, d, norm = dp[:, :, :4], d[:, None], norm[:, None]
+        dv -= d * (dv * d).sum(-1, keepdims=True)
+        dv /= norm
+        return dirs, dp.reshape(len(q), -1, 18)
+
+    @staticmethod
+    def _dirs(lv: np.ndarray):
+        """Link vectors (N, 8, 3) → directions (N, 6, 3), limb units (N, 4, 3), limb lengths (N, 4, 1)."""
+        arm = lv[:, 2:]
+        v = arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2]  # (N, 4, 3)
         norm = np.maximum(np.sqrt((v * v).sum(-1, keepdims=True)), 1e-8)
         d = v / norm
-        ax = (lr[:, :2] @ self.axis0[..., None])[..., 0]
-        dirs = np.concatenate([d, ax], axis=1)
-        if not jacobian:
-            return dirs, None
-        o, w = o[:, self.active], w[:, self.active]
-        rev = ~self.prismatic[self.active]
-        lever = lp[:, 2:, None] - o[:, None]  # (N, 6, C, 3): arm links only
-        dp = np.where(rev[:, None], _cross(w[:, None], lever), w[:, None]) * self.link_anc[None, 2:, :, None]
-        dv = dp[:, _LIMB_B - 2] - dp[:, _LIMB_A - 2]  # (N, 4, C, 3)
-        dd = (dv - d[:, :, None] * (dv * d[:, :, None]).sum(-1, keepdims=True)) / norm[:, :, None]
-        dax = _cross(w[:, None], ax[:, :, None]) * (self.link_anc[:2] & rev)[None, :, :, None]  # (N, 2, C, 3)
-        jac = np.concatenate([dd, dax], axis=1).transpose(0, 1, 3, 2)  # (N, 6, 3, C)
-        return dirs, jac
+        return np.concatenate([d, lv[:, :2]], axis=1), d, norm
+
+
+def _as_slice(idx: np.ndarray):
+    """Parent slots of one depth as a slice where they are one repeated slot or a run (a view,
+    not a gather), else the index array."""
+    if (idx == idx[0]).all():
+        return slice(int(idx[0]), int(idx[0]) + 1)
+    if (np.diff(idx) == 1).all():
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
 
 
 _LIMB_A = np.array([i for i, _ in ROBOT_LIMB_LINKS])
@@ -264,25 +324,25 @@ class Polisher:
         self.lower = np.asarray(lower, np.float32)
         self.upper = np.asarray(upper, np.float32)
         self.cols = self.kin.active_cols
+        self._lo = self.lower[self.cols].astype(np.float64)
+        self._hi = self.upper[self.cols].astype(np.float64)
+        self._eye = np.eye(len(self.cols))
 
     def objective(self, dirs: np.ndarray, target_root: np.ndarray) -> np.ndarray:
         return (1.0 - (dirs * target_root).sum(-1)).mean(-1)
 
     def _state(self, q: np.ndarray, target: np.ndarray, jacobian: bool = True):
-        """Objective (N,), Jacobian (N, 18, C) or None, residuals (N, 18) at q."""
-        dirs, jac = self.kin.directions(q, jacobian)
-        n = q.shape[0]
-        r = (dirs - target).reshape(n, -1)
-        return self.objective(dirs, target), None if jac is None else jac.reshape(n, -1, len(self.cols)), r
+        """Objective (N,), transposed Jacobian (N, C, 18) or None, residuals (N, 18) at q."""
+        dirs, jt = self.kin.directions_jt(q, jacobian)
+        return self.objective(dirs, target), jt, (dirs - target).reshape(len(q), -1)
 
-    def _step(self, q: np.ndarray, jac: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    def _step(self, q: np.ndarray, jt: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """LM step on the columns, joints that would cross a limit fixed there and the rest re-solved."""
-        eye = np.eye(len(self.cols))
-        h = np.einsum("nri,nrj->nij", jac, jac)
-        g = np.einsum("nri,nr->ni", jac, r)
+        eye, lo, hi = self._eye, self._lo, self._hi
+        h = jt @ jt.transpose(0, 2, 1)
+        g = (jt @ r[..., None])[..., 0]
         a = h + lam[:, None, None] * eye
         delta = np.linalg.solve(a, -g[..., None])[..., 0]
-        lo, hi = self.lower[self.cols].astype(np.float64), self.upper[self.cols].astype(np.float64)
         qc = q[:, self.cols]
         new = qc + delta
         fixed = (new < lo) | (new > hi)
@@ -291,7 +351,7 @@ class Polisher:
             free = ~fixed
             pair = free[:, :, None] & free[:, None, :]
             a2 = np.where(pair, a, 0.0) + fixed[:, :, None] * eye
-            rhs = np.where(free, -(g + np.einsum("nij,nj->ni", h, dfix)), dfix)
+            rhs = np.where(free, -(g + (h @ dfix[..., None])[..., 0]), dfix)
             delta = np.linalg.solve(a2, rhs[..., None])[..., 0]
         out = q.copy()
         out[:, self.cols] = np.clip(qc + delta, lo, hi)

@@ -123,15 +123,18 @@ def rot6d_features(local: np.ndarray) -> np.ndarray:
     loc = np.empty_like(glob)
     for level in _LEVEL_CONSTS:
         d = unit[:, level.bones]
+        level_short = short[level.bones] if any_short else None
+        if level_short is not None and not level_short.any():
+            level_short = None  # SBU's zero-length foot bones: only their level pays for the fallback
         if level.parents is None:
-            if any_short:
-                d = np.where(short[level.bones], level.rest, d)
+            if level_short is not None:
+                d = np.where(level_short, level.rest, d)
             r = _minimal_rotations(level, d)
             glob[:, :, level.bones] = r
         else:
             parent = glob[:, :, level.parents]
-            if any_short:
-                d = np.where(short[level.bones], (parent * level.rest[None]).sum(1), d)
+            if level_short is not None:
+                d = np.where(level_short, (parent * level.rest[None]).sum(1), d)
             r = _minimal_rotations(level, (parent * d[:, None]).sum(0))  # d in the parent's frame
             glob[:, :, level.bones] = (parent[:, :, None] * r[None]).sum(1)
         loc[:, :, level.bones] = r
