@@ -186,9 +186,9 @@ class DirectionKinematics:
         self.axis0 = np.einsum("kji,j->ki", rz[0, :2], up_root)  # torso/head: R0ᵀ up, per link
         # One column per semantic link: torso/head (R_link axis0, 0) gives the link's up axis,
         # arm links (t_link, 1) their origin.
-        self._link_vec = np.zeros((len(self.links), 4, 1))
-        self._link_vec[:2, :3, 0] = np.einsum("kij,kj->ki", self.link_tf[:2, :3, :3], self.axis0)
-        self._link_vec[2:, :3, 0], self._link_vec[2:, 3, 0] = self.link_tf[2:, :3, 3], 1.0
+        self._link_vec = np.zeros((len(self.links), 4))
+        self._link_vec[:2, :3] = np.einsum("kij,kj->ki", self.link_tf[:2, :3, :3], self.axis0)
+        self._link_vec[2:, :3], self._link_vec[2:, 3] = self.link_tf[2:, :3, 3], 1.0
         # Columns: path joints whose derivative is not zero everywhere (drops a wrist link's own
         # joint, TIAGo's lift: they move no scored direction).
         self._set_active(np.arange(n), anc, axis)
@@ -201,18 +201,15 @@ class DirectionKinematics:
         self.active, self.active_cols = active, self.cols[active]
         link_anc = anc[np.array([f if f >= 0 else len(self.steps) for f, _, _ in self.links])][:, active]  # (8, C)
         rev = ~self.prismatic[active]
-        # Gather links and active frames at once; per active frame (axis, 0) → ω, (0, 0, 0, 1) → o.
+        # Links and active frames gathered at once: a link's vector, then each active joint's (axis, 0).
         self._jac_slots = np.concatenate([self._link_slots, self._slot_of(active)])
-        vec = np.zeros((len(self._jac_slots), 4, 2))
-        vec[:len(self.links), :, :1] = self._link_vec
-        vec[len(self.links):, :3, 0], vec[len(self.links):, 3, 1] = axis[active], 1.0
-        self._jac_vec = vec
+        self._jac_vec = np.concatenate([self._link_vec, np.pad(axis[active], ((0, 0), (0, 1)))])  # (axis, 0) → ω
         a_anc, b_anc = link_anc[_LIMB_A], link_anc[_LIMB_B]  # (4, C)
-        self._lever_from_v = a_anc.T[:, :, None]  # (C, 4, 1): the joint moves both ends: lever = v
-        mask = np.concatenate([b_anc, link_anc[:2] & rev], axis=0).T  # (C, 6): column moves segment
+        self._lever_from_v = a_anc[:, :, None]  # (4, C, 1): the joint moves both ends: lever = v
+        mask = np.concatenate([b_anc, link_anc[:2] & rev], axis=0)  # (6, C): column moves segment
         self._jac_mask = mask[..., None].astype(np.float64)
-        only_b = np.concatenate([b_anc & ~a_anc, np.zeros((2, len(active)), bool)]).T  # prismatic: dv = ω, axes fixed
-        self._prism = None if rev.all() else (~rev[:, None, None], only_b[..., None].astype(np.float64))
+        only_b = np.concatenate([b_anc & ~a_anc, np.zeros((2, len(active)), bool)])  # prismatic: dv = ω, axes fixed
+        self._prism = None if rev.all() else (~rev[:, None], only_b[..., None].astype(np.float64))
 
     def _slot_of(self, frames: np.ndarray) -> np.ndarray:
         """Step indices → stored (depth-order) slots."""
@@ -224,12 +221,13 @@ class DirectionKinematics:
     def _frames(self, q: np.ndarray) -> np.ndarray:
         """(N, F+1, 4, 4) root-frame joint frames in stored (depth) order, slot F = the root:
         local transforms from constants, then one batched product per tree depth."""
-        th = q[:, self._cols][..., None, None]
-        tf = self._c0 + np.sin(th) * self._a
-        tf += (1.0 - np.cos(th)) * self._b
+        th = q[:, self._cols]
+        tf = np.einsum("nf,fij->nfij", np.sin(th), self._a)  # einsum: no (N, F, 1, 1) broadcast loops
+        tf += self._c0
+        tf += np.einsum("nf,fij->nfij", 1.0 - np.cos(th), self._b)
         if self._p is not None:
             for f, t in zip(*self._p):  # TIAGo's lift: one
-                tf[:, f, :3, 3] += th[:, f, 0] * t
+                tf[:, f, :3, 3] += th[:, f, None] * t
         for a, b, par in self._levels:
             tf[:, a:b] = tf[:, par] @ tf[:, a:b]
         return tf
@@ -248,36 +246,48 @@ class DirectionKinematics:
 
     def directions_jt(self, q: np.ndarray, jacobian: bool = True):
         """As :meth:`directions` with the Jacobian transposed and flat, (N, C, 18): the layout
-        the normal equations want (JᵀJ as one batched matmul)."""
+        the normal equations want (JᵀJ as one batched matmul). Inside, vectors are batch-last
+        ((3, ..., N)): each component op runs over the poses contiguously instead of many
+        length-3 inner loops."""
         tf = self._frames(q)
         if not jacobian:
-            lv = (tf[:, self._link_slots] @ self._link_vec)[..., :3, 0]  # (N, 8, 3)
-            return self._dirs(lv)[0], None
-        g = tf[:, self._jac_slots] @ self._jac_vec  # (N, 8 + C, 4, 2)
+            lv = np.einsum("nlij,lj->iln", tf[:, self._link_slots, :3], self._link_vec)  # (3, 8, N)
+            return self._dirs(lv)[0].transpose(2, 1, 0), None
+        top = tf[:, self._jac_slots, :3]  # (N, S, 3, 4)
         nl = len(self.links)
-        lv, w, o = g[:, :nl, :3, 0], g[:, nl:, None, :3, 0], g[:, nl:, None, :3, 1]  # w, o: (N, C, 1, 3)
+        lw = np.einsum("nsij,sj->isn", top, self._jac_vec)  # links' vectors, then the joints' ω
+        lv, w, o = lw[:, :nl], lw[:, nl:], top[:, nl:, :, 3].transpose(2, 1, 0)  # (3, 8, N), (3, C, N), (3, C, N)
         dirs, d, norm = self._dirs(lv)
         arm = lv[:, 2:]
-        y = np.empty((len(q), w.shape[1], 6, 3))  # lever per (column, segment); torso/head: the axis
-        np.subtract(arm[:, None, _LIMB_B - 2], o, out=y[:, :, :4])
-        np.copyto(y[:, :, :4], (arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2])[:, None], where=self._lever_from_v)
-        y[:, :, 4:] = dirs[:, None, 4:]
-        dp = _cross(w, y)
+        y = np.empty((3, 6, w.shape[1], len(q)))  # lever per (segment, column); torso/head: the axis
+        np.subtract(arm[:, _LIMB_B - 2, None], o[:, None], out=y[:, :4])
+        np.copyto(y[:, :4], (arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2])[:, :, None], where=self._lever_from_v)
+        y[:, 4:] = lv[:, :2, None]
+        w = w[:, None]
+        dp = np.empty_like(y)  # ω × lever
+        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            np.multiply(w[j], y[k], out=dp[i])
+            dp[i] -= w[k] * y[j]
         dp *= self._jac_mask
         if self._prism is not None:
             dp = np.where(self._prism[0], w * self._prism[1], dp)
         # limbs, d/dθ of v/|v|: (dv - d (dv·d)) / |v|, in place (torso/head rows are ω × axis as they are)
-        dv, d, norm = dp[:, :, :4], d[:, None], norm[:, None]
-        dv -= d * (dv * d).sum(-1, keepdims=True)
+        dv, d, norm = dp[:, :4], d[:, :, None], norm[:, None]
+        dot = dv[0] * d[0]
+        dot += dv[1] * d[1]
+        dot += dv[2] * d[2]
+        dv -= d * dot
         dv /= norm
-        return dirs, dp.reshape(len(q), -1, 18)
+        return dirs.transpose(2, 1, 0), dp.transpose(3, 2, 1, 0).reshape(len(q), -1, 18)
 
     @staticmethod
     def _dirs(lv: np.ndarray):
-        """Link vectors (N, 8, 3) → directions (N, 6, 3), limb units (N, 4, 3), limb lengths (N, 4, 1)."""
+        """Batch-last link vectors (3, 8, N) → directions (3, 6, N), limb units (3, 4, N), limb
+        lengths (4, N)."""
         arm = lv[:, 2:]
-        v = arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2]  # (N, 4, 3)
-        norm = np.maximum(np.sqrt((v * v).sum(-1, keepdims=True)), 1e-8)
+        v = arm[:, _LIMB_B - 2] - arm[:, _LIMB_A - 2]  # (3, 4, N)
+        sq = v * v
+        norm = np.maximum(np.sqrt(sq[0] + sq[1] + sq[2]), 1e-8)
         d = v / norm
         return np.concatenate([d, lv[:, :2]], axis=1), d, norm
 
@@ -294,13 +304,6 @@ def _as_slice(idx: np.ndarray):
 
 _LIMB_A = np.array([i for i, _ in ROBOT_LIMB_LINKS])
 _LIMB_B = np.array([k for _, k in ROBOT_LIMB_LINKS])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.cross over the last axis without its axis bookkeeping (small arrays, hot loop)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 @dataclass

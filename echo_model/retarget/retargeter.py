@@ -54,7 +54,8 @@ def _inside_float32(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, n
 
 # ---------------------------------------------------------------------- numpy rot6d features
 # Layout: components first, batch last ((3, bones, N) vectors, (3, 3, bones, N) matrices), so a
-# 3x3 product is a few elementwise ops over contiguous rows instead of one tiny matmul per matrix.
+# 3x3 product is one einsum over contiguous rows instead of one tiny matmul per matrix (einsum: no
+# (3, 3, 3, ...) temporary, same summation order as the broadcast-and-sum it replaces).
 _BONE_FROM = np.array([p for p, _ in INTERGEN22_BONES])
 _BONE_TO = np.array([c for _, c in INTERGEN22_BONES])
 _EPS = 1e-8
@@ -97,10 +98,10 @@ _LEVEL_CONSTS = tuple(_Level.of(level) for level in _LEVELS)
 
 def _minimal_rotations(level: _Level, b: np.ndarray) -> np.ndarray:
     """(3, 3, k, N) rotations taking the level's rest directions onto the unit vectors b (3, k, N)."""
-    c = (b * level.rest).sum(0)
-    v = (level.rest_cross * b[None]).sum(1)  # rest x b
-    vx = (_LEVI[..., None, None] * v[None, None]).sum(2)
-    r = (vx[:, :, None] * vx[None, :, :]).sum(1)
+    c = np.einsum("ikn,ik->kn", b, level.rest[..., 0])
+    v = np.einsum("ijk,jkn->ikn", level.rest_cross[..., 0], b)  # rest x b
+    vx = np.einsum("ijm,mkn->ijkn", _LEVI, v)
+    r = np.einsum("imkn,mjkn->ijkn", vx, vx)
     r *= 1.0 / np.maximum(1.0 + c, 1e-6)
     r += vx
     r += _EYE
@@ -134,9 +135,9 @@ def rot6d_features(local: np.ndarray) -> np.ndarray:
         else:
             parent = glob[:, :, level.parents]
             if level_short is not None:
-                d = np.where(level_short, (parent * level.rest[None]).sum(1), d)
-            r = _minimal_rotations(level, (parent * d[:, None]).sum(0))  # d in the parent's frame
-            glob[:, :, level.bones] = (parent[:, :, None] * r[None]).sum(1)
+                d = np.where(level_short, np.einsum("ijkn,jk->ikn", parent, level.rest[..., 0]), d)
+            r = _minimal_rotations(level, np.einsum("ijkn,ikn->jkn", parent, d))  # d in the parent's frame
+            glob[:, :, level.bones] = np.einsum("imkn,mjkn->ijkn", parent, r)
         loc[:, :, level.bones] = r
     return loc[:, :2].astype(np.float32).transpose(3, 2, 1, 0).reshape(n_poses, 6 * len(_BONE_TO))
 
