@@ -68,6 +68,9 @@ def test_kinematics_match_pytorch_kinematics_and_finite_differences(retargeters,
     dirs, jac = kin.directions(q)
     ref = robot_segment_directions(robot, torch.as_tensor(q, dtype=torch.float64)).numpy()
     np.testing.assert_allclose(dirs @ kin.b2r.T, ref, atol=1e-6)
+    np.testing.assert_allclose(kin.directions(q, False)[0], dirs, atol=1e-12, rtol=0)  # the FK-only path (LM candidates)
+    _, jt = kin.directions_jt(q)
+    np.testing.assert_array_equal(jt.reshape(len(q), -1, 6, 3).transpose(0, 2, 3, 1), jac)  # the layout the LM step uses
     eps = 1e-6
     for c, col in enumerate(kin.active_cols):
         hi, lo = q.copy(), q.copy()

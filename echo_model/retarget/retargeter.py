@@ -83,6 +83,7 @@ class _Level:
     rest: np.ndarray  # (3, k, 1)
     rest_cross: np.ndarray  # (3, 3, k, 1): [rest]x
     half: np.ndarray  # (3, 3, k, 1)
+    bone_list: tuple[int, ...]
 
     @classmethod
     def of(cls, level: tuple[int, ...]) -> "_Level":
@@ -90,7 +91,7 @@ class _Level:
         parents = None if BONE_PARENT[level[0]] < 0 else np.array([BONE_PARENT[b] for b in level])
         return cls(np.array(level), parents, r.T[:, :, None].copy(),
                    np.einsum("ijm,mk->ijk", _LEVI, r.T)[..., None].copy(),
-                   _half_turns(r).transpose(1, 2, 0)[..., None].copy())
+                   _half_turns(r).transpose(1, 2, 0)[..., None].copy(), tuple(level))
 
 
 _LEVEL_CONSTS = tuple(_Level.of(level) for level in _LEVELS)
@@ -119,14 +120,12 @@ def rot6d_features(local: np.ndarray) -> np.ndarray:
     norm = np.sqrt((vec * vec).sum(0))
     unit = vec / np.maximum(norm, _EPS)
     short = norm <= 1e-6
-    any_short = bool(short.any())
+    short_bones = set(np.flatnonzero(short.any(1)).tolist())  # SBU: the zero-length foot bones
     glob = np.empty((3, 3, len(_BONE_TO), n_poses))
     loc = np.empty_like(glob)
     for level in _LEVEL_CONSTS:
         d = unit[:, level.bones]
-        level_short = short[level.bones] if any_short else None
-        if level_short is not None and not level_short.any():
-            level_short = None  # SBU's zero-length foot bones: only their level pays for the fallback
+        level_short = short[level.bones] if short_bones.intersection(level.bone_list) else None
         if level.parents is None:
             if level_short is not None:
                 d = np.where(level_short, level.rest, d)
