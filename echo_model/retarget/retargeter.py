@@ -84,6 +84,7 @@ class _Level:
     rest_cross: np.ndarray  # (3, 3, k, 1): [rest]x
     half: np.ndarray  # (3, 3, k, 1)
     bone_list: tuple[int, ...]
+    leaves: bool  # no bone of the level is a parent: its global rotations are never read
 
     @classmethod
     def of(cls, level: tuple[int, ...]) -> "_Level":
@@ -91,7 +92,8 @@ class _Level:
         parents = None if BONE_PARENT[level[0]] < 0 else np.array([BONE_PARENT[b] for b in level])
         return cls(np.array(level), parents, r.T[:, :, None].copy(),
                    np.einsum("ijm,mk->ijk", _LEVI, r.T)[..., None].copy(),
-                   _half_turns(r).transpose(1, 2, 0)[..., None].copy(), tuple(level))
+                   _half_turns(r).transpose(1, 2, 0)[..., None].copy(), tuple(level),
+                   not set(level) & {int(p) for p in BONE_PARENT})
 
 
 _LEVEL_CONSTS = tuple(_Level.of(level) for level in _LEVELS)
@@ -136,7 +138,8 @@ def rot6d_features(local: np.ndarray) -> np.ndarray:
             if level_short is not None:
                 d = np.where(level_short, np.einsum("ijkn,jk->ikn", parent, level.rest[..., 0]), d)
             r = _minimal_rotations(level, np.einsum("ijkn,ikn->jkn", parent, d))  # d in the parent's frame
-            glob[:, :, level.bones] = np.einsum("imkn,mjkn->ijkn", parent, r)
+            if not level.leaves:
+                glob[:, :, level.bones] = np.einsum("imkn,mjkn->ijkn", parent, r)
         loc[:, :, level.bones] = r
     return loc[:, :2].astype(np.float32).transpose(3, 2, 1, 0).reshape(n_poses, 6 * len(_BONE_TO))
 
