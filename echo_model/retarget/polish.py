@@ -165,7 +165,7 @@ class DirectionKinematics:
         c0[:n, :3, :3], c0[:n, :3, 3], c0[:, 3, 3] = rot, np.array([s.pos for s in self.steps]).reshape(n, 3), 1.0
         a[:n, :3, :3], b[:n, :3, :3] = rot @ kx, rot @ kx @ kx
         keep = np.append(order, n)
-        self._c0, self._a, self._b = c0[keep], a[keep], b[keep]
+        self._c0, self._a, self._b = (np.ascontiguousarray(m[keep].transpose(1, 2, 0)) for m in (c0, a, b))  # (4, 4, F+1)
         ps = np.flatnonzero(prismatic[order])  # slots of prismatic joints: translation θ · R ω
         self._p = (ps.tolist(), np.einsum("fij,fj->fi", rot, axis)[order[ps]]) if len(ps) else None
         self._cols = np.append(np.array([s.col for s in self.steps], dtype=np.int64)[order], 0)  # root: any column
@@ -219,22 +219,22 @@ class DirectionKinematics:
 
     # ------------------------------------------------------------------ FK
     def _frames(self, q: np.ndarray) -> np.ndarray:
-        """(N, F+1, 4, 4) root-frame joint frames in stored (depth) order, slot F = the root:
-        local transforms from constants, then one batched product per tree depth."""
-        th = q[:, self._cols]
-        tf = np.einsum("nf,fij->nfij", np.sin(th), self._a)  # einsum: no (N, F, 1, 1) broadcast loops
-        tf += self._c0
-        tf += np.einsum("nf,fij->nfij", 1.0 - np.cos(th), self._b)
+        """(4, 4, F+1, N) root-frame joint frames, batch last, in stored (depth) order, slot F =
+        the root: local transforms from constants, then one einsum per tree depth."""
+        th = np.ascontiguousarray(q[:, self._cols].T)  # (F+1, N)
+        tf = np.einsum("fn,ijf->ijfn", np.sin(th), self._a)
+        tf += self._c0[..., None]
+        tf += np.einsum("fn,ijf->ijfn", 1.0 - np.cos(th), self._b)
         if self._p is not None:
             for f, t in zip(*self._p):  # TIAGo's lift: one
-                tf[:, f, :3, 3] += th[:, f, None] * t
-        for a, b, par in self._levels:
-            tf[:, a:b] = tf[:, par] @ tf[:, a:b]
+                tf[:3, 3, f] += t[:, None] * th[f]
+        for a, b, par in self._levels:  # the last row stays (0, 0, 0, 1): only the top three are products
+            tf[:3, :, a:b] = np.einsum("imkn,mjkn->ijkn", tf[:3, :, par], tf[:, :, a:b])
         return tf
 
     def link_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 8, 3, 3) rotations and (N, 8, 3) origins of the semantic links, URDF root frame."""
-        lt = self._frames(np.asarray(q, np.float64))[:, self._link_slots] @ self.link_tf
+        lt = np.einsum("imln,lmj->nlij", self._frames(np.asarray(q, np.float64))[:, :, self._link_slots], self.link_tf)
         return lt[..., :3, :3], lt[..., :3, 3]
 
     # ------------------------------------------------------------------ directions + Jacobian
@@ -251,12 +251,12 @@ class DirectionKinematics:
         length-3 inner loops."""
         tf = self._frames(q)
         if not jacobian:
-            lv = np.einsum("nlij,lj->iln", tf[:, self._link_slots, :3], self._link_vec)  # (3, 8, N)
+            lv = np.einsum("ijln,lj->iln", tf[:3, :, self._link_slots], self._link_vec)  # (3, 8, N)
             return self._dirs(lv)[0].transpose(2, 1, 0), None
-        top = tf[:, self._jac_slots, :3]  # (N, S, 3, 4)
+        top = tf[:3, :, self._jac_slots]  # (3, 4, S, N)
         nl = len(self.links)
-        lw = np.einsum("nsij,sj->isn", top, self._jac_vec)  # links' vectors, then the joints' ω
-        lv, w, o = lw[:, :nl], lw[:, nl:], top[:, nl:, :, 3].transpose(2, 1, 0)  # (3, 8, N), (3, C, N), (3, C, N)
+        lw = np.einsum("ijsn,sj->isn", top, self._jac_vec)  # links' vectors, then the joints' ω
+        lv, w, o = lw[:, :nl], lw[:, nl:], top[:, 3, nl:]  # (3, 8, N), (3, C, N), (3, C, N)
         dirs, d, norm = self._dirs(lv)
         arm = lv[:, 2:]
         y = np.empty((3, 6, w.shape[1], len(q)))  # lever per (segment, column); torso/head: the axis
