@@ -153,9 +153,8 @@ def run(profile: Profile, name: str = "smooth", duration_s: float | None = None)
     smoothers = [build_smoother(profile, name, r) for r in robots]  # before the session: a bad profile fails fast
     svc = Service(name, profile)
     svc.start()
-    # One subscription per stream for all robots, each message routed by its robot: zenoh-python
-    # runs every callback subscriber on a Python thread of its own, so one per robot would be a
-    # thread per robot. States from the start: the waits below overlap.
+    # One subscription per stream for all robots, each message routed by its robot (one key
+    # expression per stream, however many robots). States from the start: the waits below overlap.
     states = {r.name: TargetMailbox() for r in robots}
     svc.subscribe(keys.all_robot_states(svc.ns), _route({n: m.put for n, m in states.items()}), inline=True)
     deadline = time.monotonic() + cfg.state_wait_ms / 1e3
@@ -184,8 +183,8 @@ def _route(handlers: dict[str, Callable[[Any], None]]) -> Callable[[Any], None]:
 
 
 def python_threads() -> list[str]:
-    """Names of this process's Python threads (zenoh-python's callback threads included, zenoh's
-    Rust threads not): a process serving many robots must not grow one per robot."""
+    """Names of this process's Python threads (zenoh's Rust threads not included): a process
+    serving many robots must not grow one per robot."""
     return sorted(t.name for t in threading.enumerate() if not isinstance(t, threading._DummyThread))
 
 

@@ -83,14 +83,13 @@ def test_one_retarget_and_one_smooth_process_serve_two_robots(tmp_path, namespac
     assert codes["smooth"] == 0 and codes["retarget"] == 0, procs["smooth"].log() + procs["retarget"].log()
     smooth_log = procs["smooth"].log_path.read_text()
     assert "2 robot(s) (tiago_dual, jvrc1) at 100 Hz on one control loop thread" in smooth_log
-    # Independent of the robot count: main (the control loop), stats, and one zenoh-python callback
-    # thread per subscription (all robots' targets, all robots' states). Per-robot subscriptions or a
-    # thread per robot would make 6 here.
+    # Independent of the robot count: main (the control loop) and stats; subscriptions add none
+    # (their callbacks run on zenoh's receiving thread). A thread per robot would make 4 here.
     for line in ("on one control loop thread", "control loop of 2 robot(s) ended"):
         threads = _threads(smooth_log, line)
-        assert len(threads) <= 4, threads
+        assert len(threads) <= 2, threads
     threads = _threads(procs["retarget"].log_path.read_text(), "2 robot(s) on one loop thread")
-    assert len(threads) <= 3, threads  # main (the loop), stats, one subscription to all the forecasts
+    assert len(threads) <= 2, threads  # main (the loop) and stats
 
 
 def test_one_subscription_per_stream_sees_every_robot():
