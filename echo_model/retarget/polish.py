@@ -140,8 +140,8 @@ class DirectionKinematics:
 
     def _constants(self, robot: RobotModel) -> None:
         """Per-frame constants as arrays. Frames are stored by tree depth (``order``), so each
-        depth is one contiguous slice and one batched 4x4 product whose parents are a slice too
-        where the tree allows (arm chains, a shared torso)."""
+        depth is one contiguous slice and one batched product (an einsum) whose parents are a
+        slice too where the tree allows (arm chains, a shared torso)."""
         n = len(self.steps)
         depth = np.zeros(n, np.int64)
         for f, s in enumerate(self.steps):  # parents come before children
