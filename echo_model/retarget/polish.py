@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from echo_model.retarget.semantics import ROBOT_LIMB_LINKS
-from echo_model.robots.urdf import RobotModel
+from echo_model.robots.urdf import RobotModel, rpy_matrix
 
 log = logging.getLogger("echo_model.retarget.polish")
 
@@ -37,15 +37,6 @@ LAMBDA0 = 1e-2  # initial damping (JᵀJ entries are O(1): unit directions per r
 LAMBDA_DOWN, LAMBDA_UP = 0.3, 10.0
 LAMBDA_MIN, LAMBDA_MAX = 1e-6, 1e6
 _EPS = 1e-12
-
-
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """URDF fixed-axis roll-pitch-yaw: Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -72,7 +63,7 @@ def _parse_joints(urdf_text: str) -> dict[str, _Joint]:
         rpy = np.array([float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()])
         ax = np.array([float(v) for v in (axis.get("xyz", "1 0 0") if axis is not None else "1 0 0").split()])
         out[j.get("name")] = _Joint(j.find("parent").get("link"), j.find("child").get("link"), j.get("type"),
-                                    _rpy_matrix(rpy), xyz, ax / max(np.linalg.norm(ax), _EPS), j.find("mimic") is not None)
+                                    rpy_matrix(rpy), xyz, ax / max(np.linalg.norm(ax), _EPS), j.find("mimic") is not None)
     return out
 
 
