@@ -222,7 +222,10 @@ class ForecastConfig(ServiceConfig):
     threads: Annotated[int, Strict(), Field(ge=1)] = 1  # torch threads: every stage shares the host's cores
     stale_after_ms: Positive = 1000.0  # a person without frames this long is out of the scene
     grace_ms: NonNegative = 50.0  # how long a due scene waits for the other person's frame
-    batch_window_ms: NonNegative = 3.0  # how long due scenes wait for the rest of a tick (one batch)
+    # How long due scenes wait for the rest of a tick (one batch). 10 ms, not 3: the 16 frames of 8
+    # scenes arrive spread over ~6 ms here, so 3 ms split a tick in two batches (bench/pipeline_bench.py
+    # --scales 8, two paired runs: mean batch 5.8 -> 8.0, p99 32.5/37.9 -> 30.9/32.8 ms).
+    batch_window_ms: NonNegative = 10.0
     max_future_ms: NonNegative = 200.0  # clock skew allowed: frames stamped further ahead are rejected
     failover_ms: Positive = 500.0  # a person's source silent this long: the next source takes over
     # auto: onnxruntime on cpu (1.1-1.2x faster here, bench/inference_bench.py), torch on a GPU
