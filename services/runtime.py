@@ -401,8 +401,9 @@ class Service:
                 self._queue.put((handler, msg))
 
         # indirect=False: run on zenoh's receiving thread instead of handing each sample to a
-        # Python thread of its own first; that extra wake-up was most of a hop's p99 here
-        # (one hop at 30 Hz, same run: p99 3.0 ms indirect vs 0.53 ms direct, p50 equal).
+        # Python thread of the subscriber's own first: no thread per subscription, and no second
+        # wake-up per sample (one hop at 30 Hz, both kinds side by side, 5 runs: p99 0.43-3.0 ms
+        # with the hand-off, 0.41-0.55 ms without; p50 equal).
         self._subs.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
 
     def subscribe_raw(self, key: str, handler: Callable[[Any], None]) -> None:
