@@ -4,7 +4,9 @@ Part 1 — one dyad at 30 Hz, every service its own process (router, ingest, for
 smooth when installed) on this host: latency from a frame's capture to the first message of each
 stage that uses it (forecast, target, smoothed command), measured at a bench subscriber with the
 host clock. In the same run a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
-receives it, peer-to-peer) gives the floor, and the *in-process chain* runs the same stages as plain
+receives it, peer-to-peer, its callback on zenoh's receiving thread as the services' are) gives
+the floor (``bare_zenoh_hop_handoff``: the same samples at a subscriber with zenoh-python's default
+hand-off to a Python thread, what the services used before), and the *in-process chain* runs the same stages as plain
 function calls in this process (scheduler → forecaster → retargeter → smoother → JointCommand, the
 services' own code and models, no zenoh, no codec) at 30 Hz: ``capture_to_command`` / that is the
 price of distribution.
@@ -112,13 +114,20 @@ HOP_KEY = "echo/bench_hop/{}/ping"
 
 
 def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
-    """Child process: record receive − send (ns in the payload) for ``seconds``."""
+    """Child process: record receive − send (ns in the payload) for ``seconds``, of the same samples
+    at two subscribers: ``direct`` (on zenoh's receiving thread, as the services) and ``handoff``
+    (zenoh-python's default: each sample handed to a Python thread of the subscriber's own)."""
     s = peer(endpoint)
-    lat: list[float] = []
-    sub = s.declare_subscriber(key, direct(lambda smp: lat.append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6)))
+    lat: dict[str, list[float]] = {"direct": [], "handoff": []}
+
+    def record(kind: str) -> Any:
+        return lambda smp: lat[kind].append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6)
+
+    subs = [s.declare_subscriber(key, direct(record("direct"))), s.declare_subscriber(key, record("handoff"))]
     Path(out + ".ready").write_text("1")
     time.sleep(seconds)
-    sub.undeclare()
+    for sub in subs:
+        sub.undeclare()
     s.close()
     Path(out).write_text(json.dumps(lat))
 
@@ -215,7 +224,9 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     for a, b in (("forecast", "target"), ("target", "command")):  # one service's share, per input
         res[f"{a}_to_{b}"] = summary([(t - snap[a][c]) / 1e6 for c, t in snap[b].items() if c in snap[a]])
     res["inputs"] = len(snap["skeleton"])
-    res["bare_zenoh_hop"] = summary(json.loads(hop_out.read_text()) if hop_out.exists() else [])
+    hops = json.loads(hop_out.read_text()) if hop_out.exists() else {}
+    res["bare_zenoh_hop"] = summary(hops.get("direct", []))
+    res["bare_zenoh_hop_handoff"] = summary(hops.get("handoff", []))
     res["in_process_chain"] = in_process_chain(profile, args.seconds)
     return res
 
@@ -420,7 +431,7 @@ def print_part1(p1: dict) -> None:
     hop = p1["bare_zenoh_hop"]
     fmt = lambda v: f"{'-':>8}" if v is None else f"{v:8.2f}"  # noqa: E731
     ratio = lambda a, b: None if a is None or not b else a / b  # noqa: E731
-    for k in ("bare_zenoh_hop", "in_process_chain", "capture_to_skeleton", "capture_to_forecast", "capture_to_target",
+    for k in ("bare_zenoh_hop", "bare_zenoh_hop_handoff", "in_process_chain", "capture_to_skeleton", "capture_to_forecast", "capture_to_target",
               "capture_to_command"):
         s = p1[k]
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
