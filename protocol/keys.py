@@ -103,14 +103,6 @@ def all_forecasts(ns: str) -> str:
     return f"{namespace_root(ns)}/scene/*/forecast"
 
 
-def all_robot_targets(ns: str) -> str:
-    return f"{namespace_root(ns)}/robot/*/target"
-
-
-def all_robot_states(ns: str) -> str:
-    return f"{namespace_root(ns)}/robot/*/state"
-
-
 def all_intents(ns: str) -> str:
     return f"{namespace_root(ns)}/scene/*/intent"
 

@@ -67,7 +67,6 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
 
     from protocol import keys
     from services.runtime import Service
-    from services.smooth import python_threads
 
     cfg, robots = profile.robots_service(name, RetargetConfig)
     torch.set_num_threads(1)
@@ -82,9 +81,6 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
     warned: set[str] = set()
 
     def on_forecast(forecast: Any) -> None:
-        mine = robots_in.get(forecast.scene)
-        if not mine:
-            return
         wall = time.time_ns()
         problem = stamp_problem(forecast.input_capture_time_ns, STALE_MS, now_ns=wall)
         if problem is not None:
@@ -94,7 +90,7 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
                 svc.log.warning("forecast of scene %s dropped: input capture %s (further ones counted in dropped.%s)",
                                 forecast.scene, describe(problem, forecast.input_capture_time_ns, wall), problem)
             return
-        for r in mine:
+        for r in robots_in[forecast.scene]:  # the key check guarantees a scene we subscribed to
             if r.name in latest:
                 svc.stats.count("coalesced")
             latest[r.name] = forecast
@@ -106,12 +102,10 @@ def run(profile: Profile, name: str = "retarget", duration_s: float | None = Non
                 publish_target(svc, keys.robot_target(svc.ns, r.name),
                                make_target(retargeters[r.name], forecast, r.name, r.stands_in_for))
 
-    # One subscription, not one per scene: zenoh-python runs each callback subscriber on a Python
-    # thread of its own. Several scenes: all forecasts, those of scenes without a robot ignored.
-    scenes = list(robots_in)
-    svc.subscribe(keys.forecast(svc.ns, scenes[0]) if len(scenes) == 1 else keys.all_forecasts(svc.ns), on_forecast)
+    for scene in robots_in:  # only the scenes with a robot (a subscription costs no thread)
+        svc.subscribe(keys.forecast(svc.ns, scene), on_forecast)
     svc.after_drain(flush)
-    svc.log.info("%d robot(s) on one loop thread; python threads: %s", len(robots), python_threads())
+    svc.log.info("%d robot(s) on one loop thread; python threads: %s", len(robots), svc.python_threads())
     try:
         svc.run(duration_s)
     finally:

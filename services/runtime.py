@@ -325,6 +325,12 @@ class Service:
             time.sleep(0.2)
         return False
 
+    @staticmethod
+    def python_threads() -> list[str]:
+        """Names of this process's Python threads (zenoh's Rust threads not included): a process
+        serving many robots or scenes must not grow one per robot."""
+        return sorted(t.name for t in threading.enumerate() if not isinstance(t, threading._DummyThread))
+
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.log.info("signal %s: stopping", signal.Signals(signum).name)
         self.stop()

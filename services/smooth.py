@@ -36,7 +36,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -153,39 +153,25 @@ def run(profile: Profile, name: str = "smooth", duration_s: float | None = None)
     smoothers = [build_smoother(profile, name, r) for r in robots]  # before the session: a bad profile fails fast
     svc = Service(name, profile)
     svc.start()
-    # One subscription per stream for all robots, each message routed by its robot (one key
-    # expression per stream, however many robots). States from the start: the waits below overlap.
+    # States from the start: the waits below overlap. (A subscription costs no thread: its
+    # callback runs on zenoh's receiving thread.)
     states = {r.name: TargetMailbox() for r in robots}
-    svc.subscribe(keys.all_robot_states(svc.ns), _route({n: m.put for n, m in states.items()}), inline=True)
+    for r in robots:
+        svc.subscribe(keys.robot_state(svc.ns, r.name), states[r.name].put, inline=True)
     deadline = time.monotonic() + cfg.state_wait_ms / 1e3
     seqs = [start_from_robot(svc, sm, states[r.name], r.name, max(0.0, deadline - time.monotonic()))
             for r, sm in zip(robots, smoothers)]
     controllers = [_Controller(svc, sm, states[r.name], r.name, svc.publisher(keys.robot_command(svc.ns, r.name)),
                                keys.robot_target(svc.ns, r.name), seq) for r, sm, seq in zip(robots, smoothers, seqs)]
-    # targets are planned as they arrive, on zenoh's thread, under their controller's lock
-    svc.subscribe(keys.all_robot_targets(svc.ns), _route({c.robot: c.on_target for c in controllers}), inline=True)
+    for c in controllers:  # targets are planned as they arrive, on zenoh's thread, under their controller's lock
+        svc.subscribe(c.target_key, c.on_target, inline=True)
     svc.log.info("%d robot(s) (%s) at %.0f Hz on one control loop thread, stale after %.0f ms, latency %.0f ms; "
                  "python threads: %s", len(robots), ", ".join(r.name for r in robots), cfg.rate_hz,
-                 cfg.stale_after_ms, cfg.latency_ms, python_threads())
+                 cfg.stale_after_ms, cfg.latency_ms, svc.python_threads())
     try:
         _control_loop(svc, controllers, duration_s)
     finally:
         svc.close()
-
-
-def _route(handlers: dict[str, Callable[[Any], None]]) -> Callable[[Any], None]:
-    """One handler for a stream of many robots: each message to its robot's (other robots are not ours)."""
-    def handle(msg: Any) -> None:
-        handler = handlers.get(msg.robot)
-        if handler is not None:
-            handler(msg)
-    return handle
-
-
-def python_threads() -> list[str]:
-    """Names of this process's Python threads (zenoh's Rust threads not included): a process
-    serving many robots must not grow one per robot."""
-    return sorted(t.name for t in threading.enumerate() if not isinstance(t, threading._DummyThread))
 
 
 def state_positions(state: Any, joint_names: list[str]) -> np.ndarray:
@@ -403,7 +389,7 @@ def _control_loop(svc: Any, controllers: list[_Controller], duration_s: float | 
             else:
                 heapq.heapreplace(due, (controllers[i].tick(), i))
     finally:
-        svc.log.info("control loop of %d robot(s) ended; python threads: %s", len(controllers), python_threads())
+        svc.log.info("control loop of %d robot(s) ended; python threads: %s", len(controllers), svc.python_threads())
         for c in controllers:
             c.close()
 

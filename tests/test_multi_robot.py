@@ -92,14 +92,6 @@ def test_one_retarget_and_one_smooth_process_serve_two_robots(tmp_path, namespac
     assert len(threads) <= 2, threads  # main (the loop) and stats
 
 
-def test_one_subscription_per_stream_sees_every_robot():
-    import zenoh
-
-    for build, wildcard in ((keys.robot_target, keys.all_robot_targets), (keys.robot_state, keys.all_robot_states)):
-        assert all(zenoh.KeyExpr(wildcard("demo")).intersects(zenoh.KeyExpr(build("demo", r))) for r in ROBOTS)
-        assert not zenoh.KeyExpr(wildcard("demo")).intersects(zenoh.KeyExpr(keys.robot_command("demo", "jvrc1")))
-
-
 def test_preflight_checks_every_robot_and_the_checkpoint_covers_them(tmp_path, tiny_checkpoints):
     from services.preflight import PreflightError, preflight
     from services.profile import profile_from_dict

@@ -31,8 +31,6 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from echo_model.robots.urdf import rpy_matrix
-
 log = logging.getLogger("echo_model.robots.mujoco_model")
 
 DEFAULT_TIMESTEP_S = 0.002
@@ -105,7 +103,7 @@ def simplified_urdf(urdf_path: Path) -> str:
             rpy = np.array([float(x) for x in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()])
             if origin is None:
                 origin = ET.SubElement(col, "origin")
-            origin.set("xyz", _fmt(xyz + rpy_matrix(rpy) @ centre))
+            origin.set("xyz", _fmt(xyz + _rpy_matrix(rpy) @ centre))
             origin.set("rpy", _fmt(rpy))
             geom.remove(mesh)
             ET.SubElement(geom, "box", {"size": _fmt(2.0 * half)})
@@ -152,6 +150,14 @@ def _sanitise_inertia(inertial: ET.Element) -> None:
         el.set(k, f"{v:.9g}")
     for k in ("ixy", "ixz", "iyz"):
         el.set(k, "0")
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
 
 
 def _urdf_efforts(urdf_path: Path) -> dict[str, float]:

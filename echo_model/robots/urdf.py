@@ -48,15 +48,6 @@ def kinematic_urdf_text(path: Path) -> str:
     return ET.tostring(out, encoding="unicode")
 
 
-def rpy_matrix(rpy) -> np.ndarray:
-    """URDF fixed-axis roll-pitch-yaw as a rotation matrix: Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
 @dataclass
 class RobotModel:
     """One robot: the retargeting joint subset (fixed order), its limits, and batched FK.
