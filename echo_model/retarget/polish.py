@@ -21,15 +21,15 @@ raise λ. So a polished pose is never worse than the learned one, and stays insi
 
 from __future__ import annotations
 
+import io
 import logging
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
 
 from echo_model.retarget.semantics import ROBOT_LIMB_LINKS
-from echo_model.robots.urdf import RobotModel, rpy_matrix
+from echo_model.robots.urdf import RobotModel
 
 log = logging.getLogger("echo_model.retarget.polish")
 
@@ -56,14 +56,17 @@ class _Joint:
 
 
 def _parse_joints(urdf_text: str) -> dict[str, _Joint]:
+    """Every joint of the kinematic URDF, parsed by yourdfpy (origins as 4x4, axes, mimic tags)."""
+    import yourdfpy
+
+    urdf = yourdfpy.URDF.load(io.StringIO(urdf_text), load_meshes=False, build_scene_graph=False,
+                              load_collision_meshes=False)
     out = {}
-    for j in ET.fromstring(urdf_text).findall("joint"):
-        origin, axis = j.find("origin"), j.find("axis")
-        xyz = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
-        rpy = np.array([float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()])
-        ax = np.array([float(v) for v in (axis.get("xyz", "1 0 0") if axis is not None else "1 0 0").split()])
-        out[j.get("name")] = _Joint(j.find("parent").get("link"), j.find("child").get("link"), j.get("type"),
-                                    rpy_matrix(rpy), xyz, ax / max(np.linalg.norm(ax), _EPS), j.find("mimic") is not None)
+    for j in urdf.robot.joints:
+        origin = np.eye(4) if j.origin is None else np.asarray(j.origin, np.float64)
+        ax = np.array([1.0, 0.0, 0.0]) if j.axis is None else np.asarray(j.axis, np.float64)
+        out[j.name] = _Joint(j.parent, j.child, j.type, origin[:3, :3], origin[:3, 3].copy(),
+                             ax / max(np.linalg.norm(ax), _EPS), j.mimic is not None)
     return out
 
 
