@@ -405,15 +405,14 @@ def main() -> int:
         print(f"largest N that keeps up (≥ 95 % of 30 Hz per scene, p99 < 33.3 ms): {max(ok) if ok else 'none'}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        p1 = p1 or {}
-        chain, cmd = p1.get("in_process_chain"), p1.get("capture_to_command")
-        price = distribution_price(p1) if p1 else None
+        part = p1 or {}
         args.json.write_text(json.dumps({"checkpoint": ckpt, "retarget_checkpoint": rt_ckpt, "tiny": args.tiny,
                                          "cpu_count": os.cpu_count(), "load_average_start": load0[0],
                                          "load_average_end": os.getloadavg()[0],
-                                         "capture_to_command": cmd, "in_process_chain": chain,
-                                         "bare_zenoh_hop": p1.get("bare_zenoh_hop"), "distribution_ratio": price,
-                                         "forecast_threads": args.forecast_threads, "scale": p2, "part1": p1 or None},
+                                         **{k: part.get(k) for k in ("capture_to_command", "in_process_chain",
+                                                                     "bare_zenoh_hop", "bare_zenoh_hop_handoff")},
+                                         "distribution_ratio": distribution_price(p1) if p1 else None,
+                                         "forecast_threads": args.forecast_threads, "scale": p2, "part1": p1},
                                         indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

@@ -23,6 +23,7 @@ without accuracy. Usage: python bench/retarget_bench.py [--robots tiago_dual,jvr
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import time
@@ -134,7 +135,7 @@ def polish_rows(name: str, checkpoint, world: np.ndarray, steps: list[int], hori
     rows = []
     for n in steps:
         rt = Retargeter.load(checkpoint, robot=name, runtime="onnxruntime", polish=n)
-        k = iter(range(10**9))
+        k = itertools.count()
         b0_1, t_1 = _time_pair(lambda: base.retarget(one[next(k) % 64]), lambda: rt.retarget(one[next(k) % 64]),
                                max(repeats // 4, 50))
         b0_h, t_h = _time_pair(lambda: base.retarget(block), lambda: rt.retarget(block), max(repeats // 10, 20))
