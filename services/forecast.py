@@ -37,7 +37,8 @@ class RingBuffer:
     """The last ``size`` frames of one person, oldest first on read.
 
     Also who feeds it: ``owner`` (the frames' ``source_id``) and when that source was last heard
-    (``owner_seen``, monotonic arrival), for one-source-per-person arbitration.
+    (``owner_seen``, monotonic arrival), for one-source-per-person arbitration; and the
+    ``segment`` (the frames' ``source``, e.g. ``<spec>#<clip>``) whose change marks a cut.
     """
 
     def __init__(self, size: int, joints: int = 22) -> None:
@@ -51,8 +52,12 @@ class RingBuffer:
         self.owner: str | None = None
         self.owner_seen = 0.0
         self.late = 0  # consecutive out-of-order frames of the owner
+        self.segment = ""
+        self.segment_start = 0  # ``count`` when the current segment began
 
-    def push(self, joints: np.ndarray, capture_ns: int, seq: int) -> None:
+    def push(self, joints: np.ndarray, capture_ns: int, seq: int, segment: str = "") -> None:
+        if segment != self.segment:
+            self.segment, self.segment_start = segment, self.count
         self.data[self.head] = joints
         self.captures[self.head] = capture_ns
         self.head = (self.head + 1) % self.size
@@ -71,15 +76,18 @@ class RingBuffer:
         while min(self.count, self.size) - n > 0 and self.captures[(self.head - 1 - n) % self.size] >= capture_ns:
             n += 1
         if n:
+            held = min(self.count, self.size)
+            in_segment = max(min(self.count - self.segment_start, held) - n, 0)
             self.head = (self.head - n) % self.size
-            self.count = min(self.count, self.size) - n  # not full until refilled: no stale slot is read
+            self.count = held - n  # not full until refilled: no stale slot is read
+            self.segment_start = self.count - in_segment  # count was re-based; older frames stay cut off
             prev = (self.head - 1) % self.size
             self.last_capture_ns = int(self.captures[prev]) if self.count else 0
         return n
 
     def reset(self) -> None:
         """Forget the frames (a new source takes over: two trackers' poses never mix in one window)."""
-        self.count = self.head = 0
+        self.count = self.head = self.segment_start = 0
         self.last_capture_ns = 0
         self.last_seq = -1
         self.late = 0
@@ -89,7 +97,17 @@ class RingBuffer:
         return self.count >= self.size
 
     def window(self) -> np.ndarray:
-        return np.concatenate([self.data[self.head:], self.data[: self.head]]) if self.head else self.data.copy()
+        """The frames oldest first; those before the latest cut are the cut's first frame.
+
+        Why: across a cut (a looped clip ends, a tracker re-acquires) the pose jumps, and a model
+        reading that jump as motion extrapolates it; ECHO's own convention for a missing pose
+        is to repeat the nearest one, so the new segment's first pose stands in for the older.
+        """
+        out = np.concatenate([self.data[self.head:], self.data[: self.head]]) if self.head else self.data.copy()
+        fresh = self.count - self.segment_start
+        if fresh < self.size:
+            out[: self.size - fresh] = out[self.size - fresh]
+        return out
 
 
 @dataclass
@@ -134,8 +152,10 @@ class Scheduler:
         self.scenes = {s.id: SceneState(s, {p: RingBuffer(observe_frames) for p in s.persons}) for s in scenes}
 
     def add(self, scene: str, person: str, joints: np.ndarray, capture_ns: int, seq: int,
-            now: float | None = None, source_id: str = "", wall_ns: int | None = None) -> str | None:
-        """Buffer a frame; returns why it was dropped (or None).
+            now: float | None = None, source_id: str = "", wall_ns: int | None = None,
+            segment: str = "") -> str | None:
+        """Buffer a frame; returns why it was dropped (or None). ``segment`` is the frame's
+        ``source``: where it changes the person's history starts again (``RingBuffer.window``).
 
         In order: a capture time beyond ``wall_ns + max_future_ms`` or older than the stale
         window is ``future``/``stale``; a frame from another source than the person's live one is
@@ -173,7 +193,7 @@ class Scheduler:
             log.warning("scene %s person %s: %d frame(s) stamped ahead of the source's clock dropped", scene,
                         person, dropped)
             st.newest_ns = max(b.last_capture_ns for b in st.buffers.values())
-        buf.push(joints, capture_ns, seq)
+        buf.push(joints, capture_ns, seq, segment)
         st.newest_ns = max(st.newest_ns, capture_ns)
         if st.pending_since is None:
             # The grace runs from the first frame after a forecast; later frames never restart it,
@@ -316,7 +336,7 @@ def run(profile: Profile, name: str = "forecast", duration_s: float | None = Non
         failovers, resyncs = sched.failovers, sched.resyncs
         wall = time.time_ns()
         why = sched.add(frame.scene, frame.person, frame.joints, frame.capture_time_ns, frame.seq,
-                        source_id=frame.source_id, wall_ns=wall)
+                        source_id=frame.source_id, wall_ns=wall, segment=frame.source)
         if sched.failovers != failovers:
             svc.stats.count("source_failovers")
         if sched.resyncs != resyncs:

@@ -461,9 +461,10 @@ def format_summary(report: dict[str, Any]) -> str:
     acc = report.get("accuracy")
     if isinstance(acc, dict):
         lines.append(f"forecast accuracy on this run ({acc['windows']} forecasts scored, {acc['skipped']} skipped), "
-                     f"JPE mm at {', '.join(f'{h:g}s' for h in acc['horizons_s'])}:")
-        for method, errs in acc["methods"].items():
-            lines.append(f"  {method:<18} " + " ".join("-" if v is None else f"{v:7.1f}" for v in errs["JPE"]))
+                     f"mm at {', '.join(f'{h:g}s' for h in acc['horizons_s'])} (AJPE: each person's pelvis removed):")
+        for metric in ("JPE", "AJPE"):
+            for method, errs in acc["methods"].items():
+                lines.append(f"  {method:<18} {metric:<5}" + " ".join("-" if v is None else f"{v:7.1f}" for v in errs[metric]))
     elif acc:
         lines.append(str(acc))
     if report.get("tracking"):

@@ -33,7 +33,7 @@ def test_demo_records_every_stream_and_summarises(tmp_path, tiny_checkpoints):
     for stage in ("capture_to_forecast", "capture_to_target", "capture_to_command"):
         line = next(ln for ln in res.stdout.splitlines() if ln.startswith(stage))
         assert line.split()[1] != "-", line  # a measured p50
-    assert "forecast accuracy on this run" in res.stdout and "constant_velocity" in res.stdout
+    assert "forecast accuracy on this run" in res.stdout and "constant_velocity" in res.stdout and "AJPE" in res.stdout
     recordings = [p for p in tmp_path.glob("demo-*.mcap") if not p.is_symlink()]
     assert len(recordings) == 1
     with open(recordings[0], "rb") as f:  # the official reader

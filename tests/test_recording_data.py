@@ -94,13 +94,14 @@ def test_evaluate_recording_without_forecasts_is_a_clear_error(tmp_path):
 
 
 def test_evaluate_recording_leaves_out_futures_that_cross_a_clip_switch(tmp_path):
-    """Looped playback tags frames '<spec>#<clip>': a future spanning two clips is not scored."""
+    """Looped playback tags frames '<spec>#<clip>': a window (past or future) spanning two clips is not scored."""
     items = _dyad_items()
     switch = 60  # frames >= 60 come from the next clip
     for _, msg, _ in items:
         frame = (msg.capture_time_ns - T0) // DT_NS
         msg.source = f"synthetic#{0 if frame < switch else 1}"
     out = evaluate_recording(write_recording(tmp_path / "switch.mcap", _with_offset_forecasts(items)))
-    # Anchors 14..74 have history and a recorded future; those from 15 to 59 see frame 60 ahead.
-    assert out["recording"]["skipped"]["crosses_clip_switch"] == 45
-    assert out["windows"] == 61 - 45
+    # Anchors 14..74 have history and a recorded future; those from 15 to 59 see frame 60 ahead,
+    # those from 60 to 73 observe frames before it: only anchors 14 and 74 lie within one clip.
+    assert out["recording"]["skipped"]["crosses_clip_switch"] == 45 + 14
+    assert out["windows"] == 2

@@ -83,6 +83,21 @@ def test_ring_buffer_keeps_the_last_frames_in_order():
     assert rb.window()[:, 0, 0].tolist() == [2.0, 3.0, 4.0]
 
 
+def test_ring_buffer_history_starts_again_at_a_cut():
+    """Frames before a change of ``source`` (a looped clip's switch) read as the cut's first pose."""
+    rb = RingBuffer(4)
+    for i, seg in enumerate(["a#0"] * 4 + ["a#1"] * 2):
+        rb.push(np.full((22, 3), i, np.float32), 100 + i, i, seg)
+    assert rb.window()[:, 0, 0].tolist() == [4.0, 4.0, 4.0, 5.0]
+    for i in (6, 7):
+        rb.push(np.full((22, 3), i, np.float32), 100 + i, i, "a#1")
+    assert rb.window()[:, 0, 0].tolist() == [4.0, 5.0, 6.0, 7.0]
+    assert rb.drop_newer(106) == 2 and rb.count == 2  # a resync re-bases count: the cut stays where it was
+    for i in (8, 9):
+        rb.push(np.full((22, 3), i, np.float32), 100 + i, i, "a#1")
+    assert rb.full and rb.window()[:, 0, 0].tolist() == [4.0, 5.0, 8.0, 9.0]
+
+
 def _feed(sched, scene, person, t, now=0.0):
     # wall_ns = capture: the frame arrives as it is captured (the tests run on their own clock)
     return sched.add(scene, person, np.full((22, 3), t, np.float32), 1_000_000 * (t + 1), t, now=now,

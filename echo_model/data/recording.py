@@ -306,8 +306,9 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
     frame k is the scene at that time + k / forecast fps. Zero- and constant-velocity baselines
     see the ``observe_s`` seconds of recorded skeletons up to the anchor. Forecasts whose
     horizon runs past the end of the recording (or whose history is shorter than observe_s), or
-    whose future crosses a switch between source clips (``SkeletonFrame.source`` changes), are
-    skipped: ``skipped`` counts them, ``recording.skipped`` says why. Errors are in mm, per
+    whose observed past or future crosses a switch between source clips (``SkeletonFrame.source``
+    changes: offline windows never hold such a jump, and the forecaster restarts its history
+    there), are skipped: ``skipped`` counts them, ``recording.skipped`` says why. Errors are in mm, per
     ``echo_model.forecast.metrics``; the JSON is ``echo-hri eval``'s plus a ``recording`` section.
     """
     from echo_model.forecast.baselines import constant_velocity, zero_velocity
@@ -355,7 +356,7 @@ def evaluate_recording(path: str | Path, horizons_s: list[float] | None = None, 
         if fut is None:
             skipped["future_not_recorded"] += 1
             continue
-        if _crosses_source_switch(clip, rows, i0, i0 + step * horizon):
+        if _crosses_source_switch(clip, rows, i0 - step * (observe - 1), i0 + step * horizon):
             skipped["crosses_clip_switch"] += 1
             continue
         past = _sample(clip, rows, i0 - step * np.arange(observe - 1, -1, -1))
