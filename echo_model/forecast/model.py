@@ -86,9 +86,6 @@ class EchoConfig(WindowConfig):
     # With use_dct: the transformer sees only the ``dct_keep`` lowest DCT coefficients (0 = all) as
     # tokens and its output has no higher ones; the per-person path carries the fast motion.
     dct_keep: int = 0
-    # The intent token is also added (through one linear map) to every pose token before the
-    # self-attention, so every later layer sees it, not only through attention to one token.
-    text_add: bool = False
 
     def __post_init__(self) -> None:
         if self.dct_keep and (not self.use_dct or self.patch > 1 or not 0 < self.dct_keep <= self.window):
@@ -271,10 +268,6 @@ class EchoModel(nn.Module):
         if c.use_text:
             self.text_proj = nn.Linear(c.text_dim, d)
             self.no_intent = nn.Parameter(torch.randn(d) * 0.02)
-            if c.text_add:
-                self.text_add = nn.Linear(d, d)
-                nn.init.zeros_(self.text_add.weight)
-                nn.init.zeros_(self.text_add.bias)
         if c.use_dct:
             self.register_buffer("dct", dct_matrix(c.window)[: c.dct_keep or c.window], persistent=False)
         if c.center_persons:
@@ -337,10 +330,7 @@ class EchoModel(nn.Module):
         tokens = self.encoder(padded) + self.time_emb + extra  # (B, P, T / patch, D)
         tokens = tokens.reshape(b * p, self.tokens, -1)
         if c.use_text:
-            intent = self._text_token(b, p, text_emb, has_text, tokens)  # (B*P, 1, D)
-            if c.text_add:
-                tokens = tokens + self.text_add(intent)
-            tokens = torch.cat([intent, tokens], dim=1)
+            tokens = torch.cat([self._text_token(b, p, text_emb, has_text, tokens), tokens], dim=1)
         h = self.self_attn(tokens)
         if c.use_text:
             h = h[:, 1:]
