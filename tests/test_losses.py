@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -123,3 +125,24 @@ def test_single_forecast_models_are_scored_once():
     _, terms = echo_loss({"pred": pred, "ind": pred}, fut, v, torch.zeros(1, 2, 3, 22, 3), ov, LossWeights())
     assert set(terms) == {"soc", "int", "bone"}
     assert terms["soc"] == pytest.approx(0.03, rel=1e-5)
+
+
+def test_half_life_weighs_future_frames_by_their_distance():
+    """An error only in frame h costs 0.5 ** (h / half_life) of what it costs in frame 0 (pose and velocity)."""
+    torch.manual_seed(0)
+    obs = torch.zeros(1, 1, 3, 22, 3)
+    fut = torch.zeros(1, 1, 6, 22, 3)
+    ones = torch.ones(1, 1, 6, 22, dtype=torch.bool)
+    w = LossWeights(ind=0.0, int=0.0, bone=0.0, vel=1.0, half_life=2.0)
+
+    def loss(frame: int) -> dict:
+        pred = fut.clone()
+        pred[:, :, frame, :, 0] = 0.1
+        return echo_loss({"pred": pred, "ind": pred}, fut, ones, obs, ones[:, :, :3], w)[1]
+
+    first, later = loss(0), loss(4)
+    assert later["soc"] == pytest.approx(first["soc"] * 0.25, rel=1e-5)
+    # velocity: frame 4's error enters the steps into frame 4 and out of it (weights 0.25, 0.5 ** 2.5)
+    assert later["vel"] / first["vel"] == pytest.approx((0.25 + 0.5 ** 2.5) / (1.0 + 0.5 ** 0.5), rel=1e-5)
+    uniform = echo_loss({"pred": fut + 0.1, "ind": fut + 0.1}, fut, ones, obs, ones[:, :, :3], replace(w, half_life=0.0))[1]
+    assert uniform["soc"] == pytest.approx(3 * 0.1 ** 2, rel=1e-5)  # every joint off by 0.1 m on each axis

@@ -34,6 +34,7 @@ class LossWeights:
     vel: float = 0.0    # L_vel: frame-to-frame velocity error of the final forecast (siMLPe's term)
     base: float = 0.0   # L_base: the siMLPe path's own forecast (ECHO with simlpe_path)
     l2: bool = False    # pose terms as mean per-joint L2 distance (siMLPe / the JPE metric) instead of MSE
+    half_life: float = 0.0  # > 0: pose and velocity terms weigh future frame h (from 0) by 0.5 ** (h / half_life)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -44,13 +45,16 @@ def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     return (values * mask).sum() / mask.sum().clamp_min(1.0)
 
 
-def pose_mse(pred: Tensor, true: Tensor, valid: Tensor, filled: float = 0.0, l2: bool = False) -> Tensor:
+def pose_mse(pred: Tensor, true: Tensor, valid: Tensor, filled: float = 0.0, l2: bool = False,
+             frame_w: Tensor | None = None) -> Tensor:
     """Weighted mean of the per-joint squared L2 error (``l2``: the L2 distance itself).
 
     pred/true (..., J, 3), valid (..., J). Valid joints weigh 1; invalid joints of frames with
-    any valid joint weigh ``filled``.
+    any valid joint weigh ``filled``; ``frame_w`` (H,) scales each future frame (axis -2 of valid).
     """
     weight = joint_weights(valid, filled)
+    if frame_w is not None:
+        weight = weight * frame_w[:, None]
     err = (pred - true).pow(2).sum(-1)
     if l2:
         err = (err + 1e-8).sqrt()
@@ -58,7 +62,7 @@ def pose_mse(pred: Tensor, true: Tensor, valid: Tensor, filled: float = 0.0, l2:
 
 
 def velocity_loss(pred: Tensor, fut: Tensor, fut_valid: Tensor, obs: Tensor, obs_valid: Tensor,
-                  filled: float = 0.0, l2: bool = False) -> Tensor:
+                  filled: float = 0.0, l2: bool = False, frame_w: Tensor | None = None) -> Tensor:
     """Error of frame-to-frame displacements, the step from the last observed pose included.
 
     pred/fut (B, P, H, J, 3). A step counts where the joint is valid at both ends (the
@@ -68,6 +72,8 @@ def velocity_loss(pred: Tensor, fut: Tensor, fut_valid: Tensor, obs: Tensor, obs
     seq_t = torch.cat([obs[:, :, -1:], fut], dim=2)
     w = joint_weights(torch.cat([obs_valid[:, :, -1:], fut_valid], dim=2), filled)
     w = torch.minimum(w[:, :, 1:], w[:, :, :-1])
+    if frame_w is not None:
+        w = w * frame_w[:, None]
     err = ((seq_p[:, :, 1:] - seq_p[:, :, :-1]) - (seq_t[:, :, 1:] - seq_t[:, :, :-1])).pow(2).sum(-1)
     if l2:
         err = (err + 1e-8).sqrt()
@@ -138,14 +144,17 @@ def echo_loss(
     # No refinement ran (one person, or a single-person baseline): one forecast, scored once.
     social = pred.shape[1] == 2 and pred is not ind
     l2 = weights.l2
+    fw = None
+    if weights.half_life > 0:  # a model that only the short horizons are taken from (ECHO's path)
+        fw = 0.5 ** (torch.arange(fut.shape[2], dtype=fut.dtype, device=fut.device) / weights.half_life)
     if weights.ind > 0 and (social or weights.soc == 0):
-        terms["ind"] = pose_mse(ind, fut, fut_valid, weights.filled, l2)
+        terms["ind"] = pose_mse(ind, fut, fut_valid, weights.filled, l2, fw)
     if weights.soc > 0 and (social or "ind" not in terms):
-        terms["soc"] = pose_mse(pred, fut, fut_valid, weights.filled, l2)
+        terms["soc"] = pose_mse(pred, fut, fut_valid, weights.filled, l2, fw)
     if weights.vel > 0:
-        terms["vel"] = velocity_loss(pred, fut, fut_valid, obs, obs_valid, weights.filled, l2)
+        terms["vel"] = velocity_loss(pred, fut, fut_valid, obs, obs_valid, weights.filled, l2, fw)
     if weights.base > 0 and "base" in out:
-        terms["base"] = pose_mse(out["base"], fut, fut_valid, weights.filled, l2)
+        terms["base"] = pose_mse(out["base"], fut, fut_valid, weights.filled, l2, fw)
     if weights.int > 0 and pred.shape[1] == 2:
         terms["int"] = interaction_loss(pred, fut, fut_valid)
     if weights.bone > 0:

@@ -90,7 +90,7 @@ def register(app: typer.Typer) -> None:
         try:
             loss_weights = replace(default_loss(model), **_parse_kv(loss, "--loss")) if loss else None
         except TypeError as exc:
-            raise typer.BadParameter(f"--loss: {exc}; known: ind, soc, int, bone, vel, base, l2, filled") from None
+            raise typer.BadParameter(f"--loss: {exc}; known: ind, soc, int, bone, vel, base, l2, filled, half_life") from None
         cfg = TrainConfig(
             data=specs, out=out, model=model, epochs=epochs, batch_size=batch_size, lr=lr, decay=decay,
             warmup_epochs=warmup, seed=seed, device=device, stride=stride, augment=not no_augment,
