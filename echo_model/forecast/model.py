@@ -144,18 +144,24 @@ def person_frame(obs: Tensor) -> tuple[Tensor, Tensor]:
     return origin, rot
 
 
+# Broadcasts whose smaller operand varies along a short last axis (a point (.., 1, 3), a gate
+# (H, J, 1)) are expanded explicitly: ONNX Runtime runs such an implicit broadcast element by
+# element, ~10x slower than the same-shape op after an Expand (bench/forecast_bench.py batches).
+
+
 def to_frame(x: Tensor, origin: Tensor, rot: Tensor) -> Tensor:
     """World (B, ..., 3) -> person frame."""
     shape = x.shape
-    flat = x.reshape(shape[0], -1, 3) - origin[:, None]
-    return torch.einsum("bij,bnj->bni", rot, flat).reshape(shape)
+    flat = x.reshape(shape[0], -1, 3)
+    flat = flat - origin[:, None].expand_as(flat)
+    return torch.matmul(flat, rot.transpose(1, 2)).reshape(shape)
 
 
 def from_frame(x: Tensor, origin: Tensor, rot: Tensor) -> Tensor:
     """Person frame (B, ..., 3) -> world."""
     shape = x.shape
-    flat = torch.einsum("bji,bnj->bni", rot, x.reshape(shape[0], -1, 3))
-    return (flat + origin[:, None]).reshape(shape)
+    flat = torch.matmul(x.reshape(shape[0], -1, 3), rot)
+    return (flat + origin[:, None].expand_as(flat)).reshape(shape)
 
 
 # --------------------------------------------------------------------------------------------
@@ -321,10 +327,10 @@ class EchoModel(nn.Module):
             # Both persons' poses look alike to the encoder; where each stands (in person 0's
             # frame) enters as one embedding per person, so the social module still knows it.
             root = last[:, :, :, PELVIS]  # (B, P, 1, 3)
-            padded = padded - root[:, :, :, None]
+            padded = padded - root[:, :, :, None].expand_as(padded)
             extra = extra + self.root_emb(root)
         if c.use_dct:
-            padded = torch.einsum("kt,bptjc->bpkjc", self.dct, padded)
+            padded = torch.matmul(self.dct, padded.flatten(-2)).unflatten(-1, padded.shape[-2:])
         if c.patch > 1:  # (B, P, T, J, 3) -> (B, P, T / patch, patch * J, 3)
             padded = padded.unflatten(2, (self.tokens, c.patch)).flatten(3, 4)
         tokens = self.encoder(padded) + self.time_emb + extra  # (B, P, T / patch, D)
@@ -348,7 +354,7 @@ class EchoModel(nn.Module):
                 h1 = blk1(h1, h0)  # person 1 queries the refined person 0
             pred = self._decode(torch.stack([h0, h1], dim=1), ref)
         if base is not None and c.path_gate:
-            w = torch.sigmoid(self.path_gate)  # (H, J, 1)
+            w = torch.sigmoid(self.path_gate).expand_as(pred)  # (H, J, 1) per frame and joint
             pred = base + w * (pred - base)
             ind = None if ind is None else (pred if p == 1 else base + w * (ind - base))
         if c.person_frame:
@@ -379,7 +385,7 @@ class EchoModel(nn.Module):
         c = self.config
         if c.use_dct:  # every coefficient shapes every frame: decode all, then IDCT
             out = self._unpatch(self.decoder(self.out_norm(h)))  # (B, P, T, J, 3)
-            out = torch.einsum("kt,bpkjc->bptjc", self.dct, out)[:, :, c.observe:]
+            out = torch.matmul(self.dct.t(), out.flatten(-2)).unflatten(-1, (c.num_joints, 3))[:, :, c.observe:]
         else:  # the decoder is per token: decode only the future ones
             out = self._unpatch(self.decoder(self.out_norm(h[:, :, c.observe // c.patch:])))
         if c.residual_last_pose:

@@ -74,11 +74,12 @@ class SiMLPeCore(nn.Module):
         last = x[:, -1:]
         seq = torch.cat([x, last.expand(-1, self.horizon, -1, -1)], dim=1).flatten(-2)  # (N, T, F)
         if self.use_dct:
-            seq = torch.einsum("kt,ntf->nkf", self.dct, seq)
+            seq = torch.matmul(self.dct, seq)
         y = self.fc_out(self.blocks(self.fc_in(seq)))
         if self.use_dct:
-            y = torch.einsum("kt,nkf->ntf", self.dct, y)
-        return y[:, self.observe:].unflatten(-1, (self.num_joints, 3)) + last
+            y = torch.matmul(self.dct.t(), y)
+        y = y[:, self.observe:].unflatten(-1, (self.num_joints, 3))
+        return y + last.expand_as(y)
 
 
 def residual_forecast(core: SiMLPeCore, obs: Tensor) -> Tensor:
