@@ -152,6 +152,15 @@ class Probe:
         replies = self.session.liveliness().get(key, timeout=1.0)
         return {str(r.ok.key_expr) for r in replies if r.ok is not None}
 
+    def wait_alive(self, key: str, names: set[str], timeout: float = 30.0) -> set[str]:
+        """Last key chunks of the tokens under ``key`` once they include ``names`` (a reply can
+        miss the 1 s query on a loaded machine: ask again rather than fail)."""
+        def alive() -> set[str] | None:
+            got = {k.rsplit("/", 1)[-1] for k in self.alive_tokens(key)}
+            return got if names <= got else None
+
+        return wait_until(alive, timeout, what=f"liveliness tokens {sorted(names)} under {key}")
+
     def put(self, key: str, msg: Any) -> None:
         from protocol.codec import encode
 

@@ -48,8 +48,8 @@ def test_shared_profile_publishes_robot_targets_without_a_retarget_service(tmp_p
         _, c, _ = cmd[-1]
         assert c.joint_names == list(robot.joint_names) and np.isfinite(c.positions).all()
         assert c.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in tg}
-        alive = {k.rsplit("/", 1)[-1] for k in probe.alive_tokens(keys.all_health(namespace))}
-        assert alive >= {"router", "ingest", "forecast", "smooth", "sim"} and "retarget" not in alive
+        alive = probe.wait_alive(keys.all_health(namespace), {"router", "ingest", "forecast", "smooth", "sim"})
+        assert "retarget" not in alive
         launcher.signal(signal.SIGTERM)
         assert launcher.proc.wait(30) == 0, launcher.log()
         assert "hri: shared: forecasting robot tiago_dual as p1 of scene s0 (partner p0)" in launcher.log()

@@ -75,8 +75,7 @@ def test_one_retarget_and_one_smooth_process_serve_two_robots(tmp_path, namespac
             _, c, _ = commands[r][-1]
             assert c.robot == r and c.joint_names == t.joint_names
         assert targets["tiago_dual"][-1][1].joint_names != targets["jvrc1"][-1][1].joint_names
-        alive = {k.rsplit("/", 1)[-1] for k in probe.alive_tokens(keys.all_health(namespace))}
-        assert {"retarget", "smooth"} <= alive
+        probe.wait_alive(keys.all_health(namespace), {"retarget", "smooth"})
     finally:
         probe.close()
         codes = {name: p.stop() for name, p in reversed(procs.items())}

@@ -58,9 +58,7 @@ def test_launched_pipeline_produces_forecasts_targets_and_commands(tmp_path, nam
         _, c, _ = cmd[-1]
         assert c.joint_names == t.joint_names and np.isfinite(c.positions).all()
         assert c.input_capture_time_ns in {m.input_capture_time_ns for _, m, _ in tg}
-        alive = probe.alive_tokens(keys.all_health(namespace))
-        expected = {"router", "ingest", "forecast", "retarget", "smooth"}
-        assert {k.rsplit("/", 1)[-1] for k in alive} >= expected
+        probe.wait_alive(keys.all_health(namespace), {"router", "ingest", "forecast", "retarget", "smooth"})
         launcher.signal(signal.SIGTERM)
         assert launcher.proc.wait(30) == 0, launcher.log()
         log = launcher.log()
