@@ -37,8 +37,8 @@ class RingBuffer:
     """The last ``size`` frames of one person, oldest first on read.
 
     Also who feeds it: ``owner`` (the frames' ``source_id``) and when that source was last heard
-    (``owner_seen``, monotonic arrival), for one-source-per-person arbitration; and the
-    ``segment`` (the frames' ``source``, e.g. ``<spec>#<clip>``) whose change marks a cut.
+    (``owner_seen``, monotonic arrival), for one-source-per-person arbitration; and each frame's
+    segment (its ``source``, e.g. ``<spec>#<clip>``), whose change marks a cut.
     """
 
     def __init__(self, size: int, joints: int = 22) -> None:
@@ -52,13 +52,11 @@ class RingBuffer:
         self.owner: str | None = None
         self.owner_seen = 0.0
         self.late = 0  # consecutive out-of-order frames of the owner
-        self.segment = ""
-        self.segment_start = 0  # ``count`` when the current segment began
+        self.segments = [""] * size  # per slot, like ``data``
 
     def push(self, joints: np.ndarray, capture_ns: int, seq: int, segment: str = "") -> None:
-        if segment != self.segment:
-            self.segment, self.segment_start = segment, self.count
         self.data[self.head] = joints
+        self.segments[self.head] = segment
         self.captures[self.head] = capture_ns
         self.head = (self.head + 1) % self.size
         self.count += 1
@@ -76,18 +74,15 @@ class RingBuffer:
         while min(self.count, self.size) - n > 0 and self.captures[(self.head - 1 - n) % self.size] >= capture_ns:
             n += 1
         if n:
-            held = min(self.count, self.size)
-            in_segment = max(min(self.count - self.segment_start, held) - n, 0)
             self.head = (self.head - n) % self.size
-            self.count = held - n  # not full until refilled: no stale slot is read
-            self.segment_start = self.count - in_segment  # count was re-based; older frames stay cut off
+            self.count = min(self.count, self.size) - n  # not full until refilled: no stale slot is read
             prev = (self.head - 1) % self.size
             self.last_capture_ns = int(self.captures[prev]) if self.count else 0
         return n
 
     def reset(self) -> None:
         """Forget the frames (a new source takes over: two trackers' poses never mix in one window)."""
-        self.count = self.head = self.segment_start = 0
+        self.count = self.head = 0
         self.last_capture_ns = 0
         self.last_seq = -1
         self.late = 0
@@ -104,9 +99,11 @@ class RingBuffer:
         is to repeat the nearest one, so the new segment's first pose stands in for the older.
         """
         out = np.concatenate([self.data[self.head:], self.data[: self.head]]) if self.head else self.data.copy()
-        fresh = self.count - self.segment_start
-        if fresh < self.size:
-            out[: self.size - fresh] = out[self.size - fresh]
+        segments = self.segments[self.head:] + self.segments[: self.head]
+        first = self.size - 1
+        while first > 0 and segments[first - 1] == segments[-1]:
+            first -= 1
+        out[:first] = out[first]
         return out
 
 

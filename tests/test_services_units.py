@@ -92,7 +92,7 @@ def test_ring_buffer_history_starts_again_at_a_cut():
     for i in (6, 7):
         rb.push(np.full((22, 3), i, np.float32), 100 + i, i, "a#1")
     assert rb.window()[:, 0, 0].tolist() == [4.0, 5.0, 6.0, 7.0]
-    assert rb.drop_newer(106) == 2 and rb.count == 2  # a resync re-bases count: the cut stays where it was
+    assert rb.drop_newer(106) == 2 and rb.count == 2  # a resync drops the newest: the cut stays where it was
     for i in (8, 9):
         rb.push(np.full((22, 3), i, np.float32), 100 + i, i, "a#1")
     assert rb.full and rb.window()[:, 0, 0].tolist() == [4.0, 5.0, 8.0, 9.0]
