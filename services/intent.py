@@ -55,16 +55,20 @@ def apply_intent(profile: Any, scene: str, text: str, timeout_s: float = 5.0, wa
                  source: str = "cli") -> IntentResult:
     """Publish ``text`` as the intent of ``scene``; wait up to ``timeout_s`` for a forecast carrying it.
 
-    ``wait_s`` bounds the wait for a subscriber before publishing (so the sample is not sent
-    into the void while the session is still meeting its router).
+    ``wait_s`` bounds the wait before publishing, until the publisher has a match and, when
+    waiting for the result, a forecast of the scene has reached this session. Why the forecast:
+    the router's latch matches first, and a peer session may not yet have met the forecast worker
+    itself; a sample sent then reaches only the latch, and the worker never sees it.
     """
     from services.runtime import open_session
 
     applied = threading.Event()
+    linked = threading.Event()  # a forecast of the scene reached us: the worker and we have met
     found: dict[str, Any] = {}
     issued = {"ns": None}
 
     def on_forecast(sample: Any) -> None:
+        linked.set()
         if applied.is_set() or issued["ns"] is None:
             return
         now = time.time_ns()
@@ -82,7 +86,7 @@ def apply_intent(profile: Any, scene: str, text: str, timeout_s: float = 5.0, wa
         sub = session.declare_subscriber(keys.forecast(profile.namespace, scene), on_forecast) if timeout_s > 0 else None
         pub = session.declare_publisher(keys.intent(profile.namespace, scene))
         deadline = time.monotonic() + wait_s
-        while not pub.matching_status.matching and time.monotonic() < deadline:
+        while not (pub.matching_status.matching and (sub is None or linked.is_set())) and time.monotonic() < deadline:
             time.sleep(0.02)
         subscribed = bool(pub.matching_status.matching)
         issued["ns"] = time.time_ns()

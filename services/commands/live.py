@@ -168,7 +168,7 @@ def register(app: typer.Typer) -> None:
         scene: Optional[str] = typer.Option(None, "--scene", help="Scene id (default: the profile's first)."),
         profile: Path = typer.Option(DEMO_PROFILE, "--profile", "-p", help="Deploy profile YAML."),
         set_: list[str] = typer.Option([], "--set", help="Override a profile key: a.b=value."),
-        wait: float = typer.Option(2.0, "--wait", help="Seconds to wait for a subscriber (a forecast worker)."),
+        wait: float = typer.Option(2.0, "--wait", help="Seconds to wait, before publishing, for the forecast worker (its forecasts reaching us)."),
         timeout: float = typer.Option(5.0, "--timeout", min=0.0, help="Seconds to wait for a forecast that carries "
                                       "the intent (0: publish and return)."),
     ) -> None:
