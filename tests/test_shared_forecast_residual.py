@@ -64,11 +64,11 @@ def test_robot_agent_enters_only_through_its_robot_encoder():
 
 
 class _Windows:
-    """The three fields of :class:`echo_model.data.windows.Windows` that training reads."""
+    """The four fields of :class:`echo_model.data.windows.Windows` that training reads."""
 
     def __init__(self, obs: torch.Tensor) -> None:
         self.obs, self.fut = obs[:, :, :15].numpy(), obs[:, :, 15:].numpy()
-        self.fut_valid = np.ones(self.fut.shape[:-1], bool)
+        self.obs_valid, self.fut_valid = np.ones(self.obs.shape[:-1], bool), np.ones(self.fut.shape[:-1], bool)
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -85,3 +85,14 @@ def test_residual_checkpoint_round_trips(tmp_path):
     with torch.no_grad():
         np.testing.assert_allclose(loaded.forecast_humans(obs[:, :, :15])[0].numpy(),
                                    m.forecast_humans(obs[:, :, :15])[0].numpy(), atol=1e-6)
+
+
+def test_augmented_training_runs_and_differs():
+    """`augment` (mirror, person swap, speed) acts per batch: same seed, other batches, finite losses."""
+    obs = _obs(60, b=4)
+    runs = []
+    for aug in (False, False, True):
+        cfg = st.SharedTrainConfig(steps=3, batch=4, log_every=1, augment=aug, speed=0.2)
+        runs.append([row["pose_m"] for row in st.train_shared(_model(False), _Windows(obs), cfg)["history"]])
+    assert all(np.isfinite(runs[2]))
+    assert runs[0] == runs[1] and runs[0] != runs[2]

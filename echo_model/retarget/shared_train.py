@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from echo_model.forecast.model import to_frame
+from echo_model.forecast.train import augment
 from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
@@ -42,6 +43,8 @@ class SharedTrainConfig:
     seed: int = 0
     token_weight: float = 1.0
     robot_like_p: float = 0.5  # human_residual only: person 1 seen as a robot would be
+    augment: bool = False  # ECHO's augmentation per batch (echo_model.forecast.train.augment): mirror, swap, speed
+    speed: float = 0.0  # with augment: half of the windows played at a speed in [1 - speed, 1 + speed]
     time_limit_s: float | None = None
     checkpoint_every_s: float = 120.0
     log_every: int = 50
@@ -62,37 +65,21 @@ def human_fingerprint(space: SharedSpace) -> str:
 
 @dataclass
 class TokenWindows:
-    """Windows turned into frozen-space tokens once (both role assignments: person 0 first, swapped)."""
+    """A batch of windows as frozen-space tokens, person 0's last observed pose the scene frame."""
 
-    obs: torch.Tensor  # (2, N, 2, To, F)   [variant, window, agent, frame, token]
-    fut: torch.Tensor  # (2, N, 2, H, F)
-    fut_pose: torch.Tensor  # (2, N, 2, H, 22, 3) scene frame
-    fut_valid: torch.Tensor  # (2, N, 2, H, 22)
+    obs: torch.Tensor  # (N, 2, To, F)   [window, agent, frame, token]
+    fut: torch.Tensor  # (N, 2, H, F)
+    fut_pose: torch.Tensor  # (N, 2, H, 22, 3) scene frame
+    fut_valid: torch.Tensor  # (N, 2, H, 22)
 
 
 @torch.no_grad()
-def tokenize(model: SharedForecaster, windows, chunk: int = 256) -> TokenWindows:
-    obs_all = torch.as_tensor(windows.obs, dtype=torch.float32)
-    fut_all = torch.as_tensor(windows.fut, dtype=torch.float32)
-    valid = torch.as_tensor(windows.fut_valid)
-    out: dict[str, list] = {"obs": [], "fut": [], "pose": [], "valid": []}
-    for flip in (False, True):
-        o_v, f_v, p_v = [], [], []
-        for i in range(0, len(obs_all), chunk):
-            o, f = obs_all[i:i + chunk], fut_all[i:i + chunk]
-            if flip:
-                o, f = o.flip(1), f.flip(1)
-            origin, rot = model.scene_frame(o[:, 0])
-            xo, xf = to_frame(o, origin, rot), to_frame(f, origin, rot)
-            o_v.append(torch.stack([model.human_tokens(xo[:, 0]), model.human_tokens(xo[:, 1])], 1))
-            f_v.append(torch.stack([model.human_tokens(xf[:, 0]), model.human_tokens(xf[:, 1])], 1))
-            p_v.append(xf)
-        out["obs"].append(torch.cat(o_v))
-        out["fut"].append(torch.cat(f_v))
-        out["pose"].append(torch.cat(p_v))
-        out["valid"].append(valid.flip(1) if flip else valid)
-    return TokenWindows(torch.stack(out["obs"]), torch.stack(out["fut"]), torch.stack(out["pose"]),
-                        torch.stack(out["valid"]))
+def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_valid: torch.Tensor) -> TokenWindows:
+    """(N, 2, To|H, 22, 3) world poses → tokens of both persons in person 0's scene frame."""
+    origin, rot = model.scene_frame(obs[:, 0])
+    xo, xf = to_frame(obs, origin, rot), to_frame(fut, origin, rot)
+    tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
+    return TokenWindows(tok(xo), tok(xf), xf, fut_valid)
 
 
 def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
@@ -126,8 +113,10 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         model.echo.load_state_dict(resume["model"])
         opt.load_state_dict(resume["optimizer"])
         first, prior_s, history = resume["step"] + 1, resume["seconds"], list(resume["history"])
-    tw = tokenize(model, windows)
-    n, horizon = tw.obs.shape[1], tw.fut.shape[3]
+    obs_all, fut_all = torch.as_tensor(windows.obs, dtype=torch.float32), torch.as_tensor(windows.fut, dtype=torch.float32)
+    obs_v_all, fut_v_all = torch.as_tensor(windows.obs_valid), torch.as_tensor(windows.fut_valid)
+    n, horizon = len(obs_all), fut_all.shape[2]
+    gen = torch.Generator().manual_seed(cfg.seed + (resume["step"] if resume else 0))
     decay = math.log(cfg.lr_final / cfg.lr)
     model.train()
     t0 = last = time.perf_counter()
@@ -146,14 +135,19 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         for g in opt.param_groups:
             g["lr"] = cfg.lr * math.exp(decay * min(progress, 1.0))
         idx = torch.as_tensor(rng.integers(0, n, cfg.batch))
-        var = int(rng.random() < 0.5)  # the two persons are interchangeable: swap roles half the time
+        obs, obs_v, fut, fut_v = obs_all[idx], obs_v_all[idx], fut_all[idx], fut_v_all[idx]
+        if cfg.augment:  # mirror, speed, person swap (the roles are interchangeable); rotation is moot here
+            obs, obs_v, fut, fut_v = augment(obs, obs_v, fut, fut_v, gen, cfg.speed)
+        else:  # the two persons are interchangeable: swap roles half the time
+            if rng.random() < 0.5:
+                obs, fut, fut_v = obs.flip(1), fut.flip(1), fut_v.flip(1)
+        tw = tokenize(model, obs, fut, fut_v)
         frames = torch.as_tensor(np.sort(rng.choice(horizon, min(pose_frames, horizon), replace=False)))
-        obs_tok = tw.obs[var, idx]
+        obs_tok = tw.obs
         if model.config.human_residual and rng.random() < cfg.robot_like_p:
             with torch.no_grad():
                 obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
-        terms = loss_terms(model, obs_tok, tw.fut[var, idx], tw.fut_pose[var, idx], tw.fut_valid[var, idx],
-                           frames, cfg.token_weight)
+        terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)

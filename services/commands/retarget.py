@@ -296,6 +296,9 @@ def register(app: typer.Typer) -> None:
         human_residual: bool = typer.Option(False, "--human-residual/--latent-only",
                                             help="A human's own xyz pose beside the frozen latent (in and out)."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
+        augment: bool = typer.Option(False, "--augment/--no-augment",
+                                     help="ECHO's augmentation per batch: mirror, person swap (and --speed)."),
+        speed: float = typer.Option(0.0, "--speed", min=0.0, max=0.5, help="With --augment: speed ±this (half the windows)."),
         time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Wall-time budget over all resumed runs."),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .partial.pt."),
         seed: int = typer.Option(0, "--seed", help="Random seed."),
@@ -315,7 +318,8 @@ def register(app: typer.Typer) -> None:
         fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual)
         model = SharedForecaster(space, fcfg)
         w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
-        cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit)
+        cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit, augment=augment,
+                                   speed=speed)
         partial = out.with_suffix(".partial.pt")
         state = torch.load(partial, map_location="cpu", weights_only=True) if resume and partial.is_file() else None
         if resume and state is None:
@@ -327,7 +331,8 @@ def register(app: typer.Typer) -> None:
 
         summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
-                   "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + [
+                   "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + (
+                   ["--augment", "--speed", str(speed)] if augment else []) + [
                    "--lr", str(lr), "--seed", str(seed),
                    "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
                    ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
