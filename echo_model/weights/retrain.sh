@@ -4,9 +4,9 @@
 #
 #   bash echo_model/weights/retrain.sh [OUT_DIR]      # run from the repository root; needs ../shared
 #
-# ECHO v6 = an ECHO network that sees the 20 lowest DCT coefficients (dct_keep=20) + a per-person
-# 12-block siMLPe path (fine-tuned for the short horizons), blended by a ramp gate over the horizon
-# whose two numbers are chosen on val.
+# ECHO v7 = an ECHO network that sees the 20 lowest DCT coefficients (dct_keep=20), fine-tuned last with
+# its pose terms as L2 distances (what JPE measures), + a per-person 12-block siMLPe path (fine-tuned for
+# the short horizons), blended by a ramp gate over the horizon whose two numbers are chosen on val.
 # The siMLPe baseline (48 blocks, the paper's depth) gets more CPU time than ECHO's whole lineage.
 set -euo pipefail
 OUT=${1:-/tmp/echo_retrain}
@@ -30,8 +30,11 @@ echo-hri train --data 'sbu?split=train' --out "$OUT/trunk.pt" --epochs 5 --init 
 # 2b. The path fine-tuned for the horizons ECHO takes from it: future frame h weighs 0.5 ** (h / 5) (half_life on val).
 echo-hri train --model simlpe --data "$DATA" --val 'sbu?split=val' --out "$OUT/simlpe12s.pt" --init "$OUT/simlpe12.pt" \
     --set n_blocks=12 --epochs 30 --lr 1e-4 --decay 0.95 --warmup 0 --loss half_life=5 --ema 0.995 "${AUG[@]}"
+# 2c. The network fine-tuned with L2 pose terms (--loss l2=true; MSE with the same schedule was the control on val).
+echo-hri train --data 'sbu?split=train' --out "$OUT/trunk_l2.pt" --init "$OUT/trunk.pt" --epochs 20 --lr 3e-4 --decay 0.9 \
+    --warmup 1 --val 'sbu?split=val' "${NET[@]}" --loss l2=true --half --threads 1
 # 3. ECHO = network + path, the gate a ramp chosen on val (no epochs).
-echo-hri train --data 'sbu?split=train' --out "$OUT/echo.pt" --init "$OUT/trunk.pt" --init-path "$OUT/simlpe12s.pt" \
+echo-hri train --data 'sbu?split=train' --out "$OUT/echo.pt" --init "$OUT/trunk_l2.pt" --init-path "$OUT/simlpe12s.pt" \
     --val 'sbu?split=val' "${NET[@]}" --set simlpe_path=true --set simlpe_blocks=12 --set path_gate=true --set dropout=0.0 \
     --half --threads 1 --gate-ramp
 # 4. The siMLPe baseline: 48 blocks, 82 epochs (about 80 min on one core).
