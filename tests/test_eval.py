@@ -129,16 +129,12 @@ def test_cli_eval_sbu_with_shipped_weights(tmp_path):
         assert {"echo", "zero_velocity", "constant_velocity", "simlpe", "mlp"} <= set(methods)
         echo, zv = methods["echo"], methods["zero_velocity"]
         for i, h in enumerate(res["horizons_s"]):
-            # ECHO beats the MLP and constant velocity at every horizon, siMLPe from 0.5 s on; at
-            # 0.2 s it is 0.6-0.9 % behind siMLPe (a tie within the clip intervals; the bar is not met).
+            # ECHO beats siMLPe, the MLP and constant velocity at every horizon (0.2 s: by 5 %, inside the intervals)...
             for base in ("simlpe", "mlp", "constant_velocity"):
-                if base == "simlpe" and h < 0.5:
-                    assert echo["JPE"][i] <= 1.02 * methods[base]["JPE"][i], (intent, h, methods)
-                else:
-                    assert echo["JPE"][i] < methods[base]["JPE"][i], (intent, h, base, methods)
+                assert echo["JPE"][i] < methods[base]["JPE"][i], (intent, h, base, methods)
             # ...and is no worse than standing still on JPE and AJPE, 0.2 s included.
             assert echo["JPE"][i] <= zv["JPE"][i] and echo["AJPE"][i] <= zv["AJPE"][i], (intent, h, methods)
         assert echo["JPE"][2] <= RATIO_1S[intent] * zv["JPE"][2], (intent, echo, zv)
 
 
-RATIO_1S = {"label": 0.76, "none": 0.80}  # measured on test 0.748 / 0.786 (docs/model.md, v5); the 0.72 for label is not met
+RATIO_1S = {"label": 0.72, "none": 0.80}  # the bars; v7 on test 0.718 / 0.764 (docs/model.md)
