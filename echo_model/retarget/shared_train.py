@@ -72,14 +72,23 @@ class TokenWindows:
     fut_pose: torch.Tensor  # (N, 2, H, 22, 3) scene frame
     fut_valid: torch.Tensor  # (N, 2, H, 22)
 
+    def take(self, idx: torch.Tensor) -> "TokenWindows":
+        return TokenWindows(self.obs[idx], self.fut[idx], self.fut_pose[idx], self.fut_valid[idx])
+
 
 @torch.no_grad()
-def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_valid: torch.Tensor) -> TokenWindows:
-    """(N, 2, To|H, 22, 3) world poses → tokens of both persons in person 0's scene frame."""
-    origin, rot = model.scene_frame(obs[:, 0])
-    xo, xf = to_frame(obs, origin, rot), to_frame(fut, origin, rot)
-    tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
-    return TokenWindows(tok(xo), tok(xf), xf, fut_valid)
+def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_valid: torch.Tensor,
+             chunk: int = 256) -> TokenWindows:
+    """(N, 2, To|H, 22, 3) world poses → tokens of both persons in person 0's scene frame (``chunk``
+    windows at a time)."""
+    parts = []
+    for i in range(0, len(obs), chunk):
+        o, f = obs[i:i + chunk], fut[i:i + chunk]
+        origin, rot = model.scene_frame(o[:, 0])
+        xo, xf = to_frame(o, origin, rot), to_frame(f, origin, rot)
+        tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
+        parts.append((tok(xo), tok(xf), xf))
+    return TokenWindows(*(torch.cat(x) for x in zip(*parts)), fut_valid)
 
 
 def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
@@ -117,6 +126,9 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
     obs_v_all, fut_v_all = torch.as_tensor(windows.obs_valid), torch.as_tensor(windows.fut_valid)
     n, horizon = len(obs_all), fut_all.shape[2]
     gen = torch.Generator().manual_seed(cfg.seed + (resume["step"] if resume else 0))
+    # Without augmentation the windows never change: tokenise them once, in both role assignments.
+    fixed = None if cfg.augment else [tokenize(model, obs_all, fut_all, fut_v_all),
+                                      tokenize(model, obs_all.flip(1), fut_all.flip(1), fut_v_all.flip(1))]
     decay = math.log(cfg.lr_final / cfg.lr)
     model.train()
     t0 = last = time.perf_counter()
@@ -135,13 +147,11 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         for g in opt.param_groups:
             g["lr"] = cfg.lr * math.exp(decay * min(progress, 1.0))
         idx = torch.as_tensor(rng.integers(0, n, cfg.batch))
-        obs, obs_v, fut, fut_v = obs_all[idx], obs_v_all[idx], fut_all[idx], fut_v_all[idx]
-        if cfg.augment:  # mirror, speed, person swap (the roles are interchangeable); rotation is moot here
-            obs, obs_v, fut, fut_v = augment(obs, obs_v, fut, fut_v, gen, cfg.speed)
-        else:  # the two persons are interchangeable: swap roles half the time
-            if rng.random() < 0.5:
-                obs, fut, fut_v = obs.flip(1), fut.flip(1), fut_v.flip(1)
-        tw = tokenize(model, obs, fut, fut_v)
+        if fixed is not None:  # the two persons are interchangeable: swap roles half the time
+            tw = fixed[int(rng.random() < 0.5)].take(idx)
+        else:  # mirror, speed, person swap, then the frozen space (rotation is moot in the scene frame)
+            obs, _, fut, fut_v = augment(obs_all[idx], obs_v_all[idx], fut_all[idx], fut_v_all[idx], gen, cfg.speed)
+            tw = tokenize(model, obs, fut, fut_v)
         frames = torch.as_tensor(np.sort(rng.choice(horizon, min(pose_frames, horizon), replace=False)))
         obs_tok = tw.obs
         if model.config.human_residual and rng.random() < cfg.robot_like_p:

@@ -313,6 +313,8 @@ def register(app: typer.Typer) -> None:
         from echo_model.retarget import shared_train as st
         from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
+        if speed and not augment:
+            raise typer.BadParameter("--speed needs --augment (it is part of the augmentation)", param_hint="--speed")
         torch.set_num_threads(threads)
         space, _, _ = ck.load(checkpoint)
         fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual)
