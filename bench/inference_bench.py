@@ -5,7 +5,10 @@ Compares, in one process and interleaved (so load changes hit all alike), the sh
 
 * ``torch``: eager under ``torch.inference_mode`` (the reference);
 * ``torchscript``: ``torch.jit.trace`` + ``freeze`` of the same call;
-* ``onnxruntime``: the ONNX export run by ONNX Runtime (``echo_model.forecast.forecaster.OnnxRuntimeModel``).
+* ``onnxruntime``: the ONNX export run by ONNX Runtime (``echo_model.forecast.forecaster.OnnxRuntimeModel``:
+  a fixed-batch session for batch 1, the dynamic-batch one otherwise);
+* ``ort_dynamic``: the same export, always through its dynamic-batch session (what batch 1 used
+  before it had its own; the ratio to ``onnxruntime`` at batch 1 is that session's gain).
 
 Each runtime's forecasts are compared with torch's (max abs difference, metres; must be <= 1e-4).
 
@@ -61,7 +64,10 @@ def main() -> int:
         has = torch.ones(b, dtype=torch.bool)
         xn, en, hn = x.numpy(), emb.numpy(), has.numpy()
         fns = {"torch": lambda: wrapped(x, emb, has).numpy(), "torchscript": lambda: script(x, emb, has).numpy(),
-               "onnxruntime": lambda: ort_model(xn, en, hn)}
+               "onnxruntime": lambda: ort_model(xn, en, hn),
+               "ort_dynamic": lambda: ort_model.graphs[2].dynamic.run(None, {k: v for k, v in
+                                                                         (("x", xn), ("emb", en), ("has", hn))
+                                                                         if k in ort_model.graphs[2].inputs})[0]}
         with torch.inference_mode():
             ref = fns["torch"]()
             diffs = {k: float(np.abs(fn() - ref).max()) for k, fn in fns.items()}

@@ -143,8 +143,12 @@ def test_onnxruntime_forecasts_match_torch(tmp_path):
     assert fast.runtime == "onnxruntime" and ref.runtime == "torch"
     rng = np.random.default_rng(1)
     for persons in (2, 1):
-        obs = rng.normal(0, 0.3, (3, persons, 15, 22, 3)).astype(np.float32) + np.float32([0, 1, 0])
-        intents = ["two people hug", None, "wave"]
-        np.testing.assert_allclose(fast.predict(obs, intents), ref.predict(obs, intents), atol=1e-4)
+        for batch in (3, 1):  # the dynamic graph, and the fixed-batch session of the live call
+            obs = rng.normal(0, 0.3, (batch, persons, 15, 22, 3)).astype(np.float32) + np.float32([0, 1, 0])
+            intents = ["two people hug", None, "wave"][:batch]
+            np.testing.assert_allclose(fast.predict(obs, intents), ref.predict(obs, intents), atol=1e-4)
+    graph = fast._exported.graphs[2]
+    assert graph.fixed[1].get_inputs()[0].shape[0] == 1  # batch 1 really has its own static session
+    assert isinstance(graph.dynamic.get_inputs()[0].shape[0], str)
     with pytest.raises(ValueError, match="runtime 'tensorrt'"):
         Forecaster.load(path, runtime="tensorrt")

@@ -40,23 +40,21 @@ class _Wrapped(torch.nn.Module):
 
 
 class OnnxRuntimeModel:
-    """The network in ONNX Runtime: one exported graph per person count (1, 2), batch dynamic."""
+    """The network in ONNX Runtime: one exported graph per person count (1, 2), batch dynamic,
+    with a fixed-batch session for one scene (the live call)."""
 
     def __init__(self, model: torch.nn.Module, kind: str, observe: int, joints: int, threads: int = 1) -> None:
-        from echo_model.onnx import session
+        from echo_model.onnx import Graph
 
         wrapped = _Wrapped(model, kind)
-        self.sessions = {}
+        self.graphs = {}
         for p in (1, 2):  # the trace fixes the branches on person count: one graph each
             args = (torch.zeros(2, p, observe, joints, 3), torch.zeros(2, TEXT_DIM), torch.ones(2, dtype=torch.bool))
-            sess = session(wrapped, args, ["x", "emb", "has"], ["pred"],
-                           {"x": {0: "b"}, "emb": {0: "b"}, "has": {0: "b"}, "pred": {0: "b"}}, threads)
-            self.sessions[p] = (sess, {i.name for i in sess.get_inputs()})  # unused inputs are pruned
+            self.graphs[p] = Graph(wrapped, args, ["x", "emb", "has"], ["pred"],
+                                   {"x": 0, "emb": 0, "has": 0, "pred": 0}, threads, fixed=(1,))
 
     def __call__(self, x: np.ndarray, emb: np.ndarray, has: np.ndarray) -> np.ndarray:
-        sess, names = self.sessions[x.shape[1]]
-        feeds = {k: v for k, v in (("x", x), ("emb", emb), ("has", has)) if k in names}
-        return sess.run(None, feeds)[0]
+        return self.graphs[x.shape[1]].run({"x": x, "emb": emb, "has": has})[0]
 
 
 class Forecaster:
@@ -94,8 +92,8 @@ class Forecaster:
         rng = np.random.default_rng(0)
         base = rng.normal(0, 0.3, (1, 1, 1, self.num_joints, 3)).astype(np.float32) + np.float32([0, 1, 0])
         drift = np.linspace(0, 0.2, self.observe_frames, dtype=np.float32)[None, None, :, None, None]
-        for p in (2, 1):
-            obs = (base + drift * rng.normal(0, 1, (3, p, 1, 1, 3))).astype(np.float32)  # (3, p, To, J, 3)
+        for p, b in ((2, 3), (2, 1), (1, 3), (1, 1)):  # the dynamic and the fixed-batch sessions
+            obs = (base + drift * rng.normal(0, 1, (b, p, 1, 1, 3))).astype(np.float32)  # (b, p, To, J, 3)
             want = self.predict(obs)
             self._exported = exported
             self.runtime = "onnxruntime"

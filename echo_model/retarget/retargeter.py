@@ -159,13 +159,13 @@ class OnnxRuntimeHead:
     """:class:`_RobotHead` as one ONNX Runtime graph (batch dynamic), on one thread by default."""
 
     def __init__(self, model: SharedSpace, robot: str, threads: int = 1) -> None:
-        from echo_model.onnx import session
+        from echo_model.onnx import Graph
 
-        self.session = session(_RobotHead(model, robot), (torch.zeros(2, model.config.human_dim),), ["feats"], ["q"],
-                               {"feats": {0: "n"}, "q": {0: "n"}}, threads)
+        self.graph = Graph(_RobotHead(model, robot), (torch.zeros(2, model.config.human_dim),), ["feats"], ["q"],
+                           {"feats": 0, "q": 0}, threads)
 
     def __call__(self, feats: np.ndarray) -> np.ndarray:
-        return self.session.run(None, {"feats": feats})[0]
+        return self.graph.run({"feats": feats})[0]
 
 
 class Retargeter:
