@@ -49,6 +49,23 @@ def namespace_root(ns: str) -> str:
     return f"{ROOT}/{_chunk('namespace', ns)}"
 
 
+def relative(key: str, ns: str | None = None) -> str:
+    """What follows ``echo/<ns>/`` in ``key`` (any namespace when ``ns`` is None): how tables
+    name a stream; a key outside it comes back unchanged."""
+    parts = str(key).split("/", 2)
+    if len(parts) == 3 and parts[0] == ROOT and (ns is None or parts[1] == ns):
+        return parts[2]
+    return str(key)
+
+
+def with_namespace(key: str, ns: str) -> str:
+    """``echo/<old>/rest`` → ``echo/<ns>/rest`` (replay into another namespace)."""
+    parts = str(key).split("/", 2)
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise ProtocolError("key", f"{key!r} is not under {ROOT}/<ns>/, cannot move it to namespace {ns!r}")
+    return f"{namespace_root(ns)}/{parts[2]}"
+
+
 def everything(ns: str) -> str:
     """All streams of a namespace (what the recorder subscribes to)."""
     return f"{namespace_root(ns)}/**"

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from echo_model.robots.tracking import tracking_report
+from protocol import keys
 
 log = logging.getLogger("echo.monitor")
 
@@ -323,11 +324,11 @@ def render_table(snap: dict[str, Any]) -> Any:
     streams = Table(title="streams")
     for col in ("stream", "kind", "msgs", "now Hz", "status"):
         streams.add_column(col, justify="right" if col in ("msgs", "now Hz") else "left")
-    prefix = f"echo/{snap['namespace']}/"
     for key, s in snap["streams"].items():
         status = {"ok": "[green]ok[/]", "STALLED": f"[bold red]STALLED {s['silent_s']:.1f} s[/]"}.get(
             s["status"], f"[dim]{s['status']}[/]")
-        streams.add_row(key.removeprefix(prefix), s["kind"], str(s["count"]), f"{s['recent_rate_hz']:.1f}", status)
+        streams.add_row(keys.relative(key, snap["namespace"]), s["kind"], str(s["count"]), f"{s['recent_rate_hz']:.1f}",
+                        status)
     parts = [lat, streams]
     if snap.get("tracking_error_mrad"):
         track = Table(title=f"robot tracking error |measured - commanded|, mrad or mm ({window})")
@@ -401,7 +402,6 @@ def _joint_groups(profile: Any) -> dict[str, tuple[str, ...]] | None:
 def run(profile: Any, duration_s: float | None = None, json_out: str | Path | None = None,
         live: bool = True, refresh_hz: float = 2.0, plot: str | Path | None = None) -> dict[str, Any]:
     """Monitor ``profile``'s namespace until Ctrl-C or ``duration_s``; returns the final snapshot."""
-    from protocol import keys
     from services.runtime import Service
 
     state = MonitorState(profile.namespace, joint_groups=_joint_groups(profile))

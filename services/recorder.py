@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from echo_model.recording_io import JSON_ENCODING, JsonSchema, RecordingError, RecordingWriter, json_payload
+from protocol import keys
 
 log = logging.getLogger("echo.recorder")
 
@@ -202,9 +203,7 @@ class Recorder:
                     self._stats.count("topics_not_in_stats")
                 return
             self._stats_topics.add(topic)
-        prefix = f"echo/{self.namespace}/"
-        rel = topic[len(prefix):] if topic.startswith(prefix) else topic
-        self._stats.count(f"topic:{rel}:{what}"[:128], n)
+        self._stats.count(f"topic:{keys.relative(topic, self.namespace)}:{what}"[:128], n)
 
     def _tracked(self, topic: str) -> bool:
         """Whether ``topic`` has its own state (the first ``max_topics`` topics seen)."""
@@ -389,7 +388,6 @@ def _kind_or_unknown(key: str) -> str:
 
 def run(profile: Any, name: str = "recorder", duration_s: float | None = None, out: str | None = None) -> Path:
     """Run the recorder service of ``profile`` until a signal (or ``duration_s``); returns the file."""
-    from protocol import keys
     from services.runtime import Service
 
     cfg = profile.services.get(name)

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from echo_model.recording_io import RecordingError, ScanReport, scan
+from protocol import keys
 
 DEFAULT_GAP_S = 0.5
 
@@ -102,7 +103,7 @@ def format_table(summaries: list[FileSummary], namespace_prefix: bool = True) ->
                      f"{state}")
         lines.append(f"  {'topic':<48} {'count':>7} {'Hz':>7} {'missing':>8} {'gaps':>5} {'longest s':>9}")
         for t in s.topics:
-            name = t.topic.split("/", 2)[-1] if namespace_prefix and t.topic.startswith("echo/") else t.topic
+            name = keys.relative(t.topic) if namespace_prefix else t.topic
             lines.append(f"  {name[:48]:<48} {t.count:>7} {t.rate_hz:>7.1f} {t.seq_missing:>8} {t.gaps:>5} "
                          f"{t.longest_gap_s:>9.2f}")
     return "\n".join(lines)

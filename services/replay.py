@@ -31,6 +31,8 @@ from typing import Any, Callable
 import numpy as np
 
 from echo_model.recording_io import RecordingContents, RecordingError, ScanReport, metadata_dict, scan
+from protocol import keys
+from protocol.errors import ProtocolError
 
 log = logging.getLogger("echo.replay")
 
@@ -123,7 +125,6 @@ class TopicFilter:
 
     def __call__(self, topic: str, encoding: str) -> str | None:
         """None if ``topic`` is selected, else the reason it is not."""
-        from protocol.errors import ProtocolError
         from protocol.keys import parse
 
         if encoding != "protobuf":
@@ -146,10 +147,10 @@ def remap_namespace(topic: str, namespace: str | None) -> str:
     """``echo/<old>/rest`` → ``echo/<namespace>/rest``."""
     if namespace is None:
         return topic
-    parts = topic.split("/", 2)
-    if len(parts) < 3 or parts[0] != "echo":
-        raise RecordingError(f"topic {topic!r} is not under echo/<ns>/, cannot remap its namespace")
-    return f"echo/{namespace}/{parts[2]}"
+    try:
+        return keys.with_namespace(topic, namespace)
+    except ProtocolError as exc:
+        raise RecordingError(f"topic {topic!r}: {exc.reason}") from None
 
 
 def _restamp(topic: str, data: bytes, offset_ns: int) -> bytes:

@@ -118,3 +118,16 @@ def test_parse_errors_name_the_bad_chunk():
     with pytest.raises(ProtocolError) as info:
         keys.parse("echo/n/robot/r/pose")
     assert info.value.field == "key"
+
+
+def test_relative_and_with_namespace_are_the_one_place_prefixes_are_handled():
+    k = keys.robot_target("ns1", "tiago_dual")
+    assert keys.relative(k) == keys.relative(k, "ns1") == "robot/tiago_dual/target"
+    assert keys.relative(k, "other") == k  # another namespace's key is named in full
+    assert keys.relative("not/ours") == "not/ours"
+    moved = keys.with_namespace(k, "ns2")
+    assert moved == keys.robot_target("ns2", "tiago_dual") and keys.parse(moved).ns == "ns2"
+    with pytest.raises(ProtocolError, match="not under echo/<ns>/"):
+        keys.with_namespace("ros/joint_states", "ns2")
+    with pytest.raises(ProtocolError, match="namespace"):
+        keys.with_namespace(k, "bad/ns")
