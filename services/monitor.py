@@ -314,7 +314,7 @@ def render_table(snap: dict[str, Any]) -> Any:
         return "-" if v is None else f"{v:.2f}"
 
     window = "whole run" if snap.get("window_s") is None else f"last {snap['window_s']:g} s"
-    lat = Table(title=f"echo/{snap['namespace']}: stage latency, ms ({window}; run {snap['duration_s']:.0f} s)")
+    lat = Table(title=f"{keys.namespace_root(snap['namespace'])}: stage latency, ms ({window}; run {snap['duration_s']:.0f} s)")
     for col in ("stage", "p50", "p99", "max", "n"):
         lat.add_column(col, justify="left" if col == "stage" else "right")
     for stage, v in snap["latency_ms"].items():

@@ -376,13 +376,6 @@ class Profile:
             raise ProfileError(self.path, "hosts", f"an entry for host {host!r} (have {sorted(self.hosts)})")
         return list(self.hosts[host])
 
-    def service_endpoints(self) -> list[str]:
-        """Endpoints a (non-router) process connects to."""
-        eps = list(self.zenoh.connect)
-        if self.zenoh.router and self.zenoh.router not in eps:
-            eps.insert(0, self.zenoh.router)
-        return eps
-
 
 # ----------------------------------------------------------------------------- loading
 

@@ -228,10 +228,6 @@ class StatsCollector:
 # ----------------------------------------------------------------------------- service
 
 
-class _Stop(Exception):
-    pass
-
-
 class Service:
     """One ECHO-HRI process: session + health token + stats + event loop + clean shutdown.
 

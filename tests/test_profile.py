@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,7 @@ import yaml
 
 from helpers import REPO_ROOT, profile_dict
 from services.profile import ForecastConfig, ProfileError, load_profile, profile_from_dict
+from services.runtime import zenoh_config
 
 DEPLOY = REPO_ROOT / "deploy"
 
@@ -29,7 +31,7 @@ def test_demo_profile_shape():
     assert (p.robot.name, p.robot.stands_in_for) == ("tiago_dual", "p1")
     assert {c.kind for c in p.services.values()} == {"router", "ingest", "forecast", "retarget", "smooth", "sim", "recorder"}
     assert p.services["smooth"].rate_hz == 200.0 and p.services["smooth"].stale_after_ms == 300.0
-    assert p.service_endpoints() == ["tcp/127.0.0.1:7447"]
+    assert json.loads(zenoh_config(p.zenoh).get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
 def test_multihost_workers_split_scenes_and_hosts():

@@ -115,11 +115,6 @@ class Forecaster:
         log.info("loaded %s (%s, %d+%d frames at %g fps)", path, ckpt.kind, ckpt.config.observe, ckpt.config.horizon, ckpt.fps)
         return cls(ckpt, device=device, source=str(path), runtime=runtime)
 
-    @property
-    def uses_text(self) -> bool:
-        """Whether intents change this model's forecasts (else they are ignored, not encoded)."""
-        return self._uses_text
-
     def warm_up(self) -> None:
         """Load the sentence encoder (if the model uses text) and run one forward, so neither the
         first intent nor the first frame pays a load."""

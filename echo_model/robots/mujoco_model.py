@@ -285,7 +285,3 @@ class SimRobot:
 
     def efforts(self) -> np.ndarray:
         return self.data.actuator_force[self._act].copy()
-
-    @property
-    def time_s(self) -> float:
-        return float(self.data.time)
