@@ -33,6 +33,7 @@ class Graph:
         with warnings.catch_warnings():  # a trace fixes Python branches (e.g. on person count): callers export one graph each
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
+            warnings.filterwarnings("ignore", message="Constant folding", category=UserWarning)  # strided slices stay ops
             torch.onnx.export(module.eval(), args, buf, input_names=input_names, output_names=output_names,
                               dynamic_axes={k: {a: "batch"} for k, a in batch_axes.items()}, opset_version=17,
                               dynamo=False)

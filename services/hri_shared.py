@@ -9,6 +9,9 @@ The robot's past joint angles come, in this order, from its state stream (``Join
 command stream (``JointCommand``), or, before the robot reports anything, from the retargeted
 observed past of the person it stands in for (the ``hri eval`` setting). Where it stands (root,
 facing) is that person's observed place: the profile has no robot base pose.
+The robot's forecast runs in ONNX Runtime (one fixed-size graph of the robot's part of the
+model, checked against torch at load, :data:`RUNTIME_TOLERANCE_RAD`; torch with a warning if they
+disagree): eager torch spends ~9 ms a call on this small model, most of it per-op overhead.
 This module is zenoh-free; ``services.forecast`` wires it.
 """
 
@@ -26,6 +29,7 @@ from services.profile import ForecastConfig, Profile
 log = logging.getLogger("echo.forecast.hri")
 HISTORY_S = 3.0  # robot samples kept
 STALE_MS = 500.0  # a robot stream silent this long is not the robot's past any more
+RUNTIME_TOLERANCE_RAD = 1e-4  # onnxruntime vs torch, per forecast joint angle (rad, or m)
 
 
 class RobotHistory:
@@ -65,16 +69,92 @@ class RobotHistory:
         return q[idx]
 
 
+def _robot_forecast_module(shared: Any, robot: str) -> Any:
+    """The robot's part of ``shared.forecast_with_robot`` as a module of tensors, for export
+    (the human's forecast is not an output, so the export leaves out what only it needs)."""
+    import torch
+
+    class RobotForecast(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.shared = shared
+
+        def forward(self, human: torch.Tensor, q: torch.Tensor, root: torch.Tensor, fwd: torch.Tensor) -> torch.Tensor:
+            return self.shared.forecast_with_robot(human, robot, q, root, fwd)[1]
+
+    return RobotForecast().eval()
+
+
 class SharedRobotForecaster:
     """The robot's JointTarget of one scene's forecast job, from the shared-space ECHO."""
 
-    def __init__(self, shared: Any, retargeter: Any, robot: str, person: str, human: str, fps: float) -> None:
+    def __init__(self, shared: Any, retargeter: Any, robot: str, person: str, human: str, fps: float,
+                 runtime: str = "onnxruntime") -> None:
         self.shared = shared
         self.retargeter = retargeter
         self.robot, self.person, self.human, self.fps = robot, person, human, fps
         self.observe = shared.config.observe
         self.state = RobotHistory(retargeter.joint_names)
         self.command = RobotHistory(retargeter.joint_names)
+        self.runtime = "torch"
+        self._graph: Any = None
+        if runtime == "onnxruntime":
+            self._use_onnxruntime()
+
+    def _use_onnxruntime(self) -> None:
+        """Export the robot's forecast (batch of one scene), switch if it matches torch on a
+        moving input."""
+        import torch
+
+        from echo_model.onnx import Graph
+
+        t, j = self.observe, len(self.retargeter.joint_names)
+        module = _robot_forecast_module(self.shared, self.robot)
+        args = self._moving_input(t, j)
+        graph = Graph(module, tuple(torch.as_tensor(a) for a in args), ["human", "q", "root", "fwd"], ["future"],
+                      {"human": 0, "q": 0, "root": 0, "fwd": 0, "future": 0}, fixed=(1,))
+        with torch.inference_mode():
+            want = module(*(torch.as_tensor(a) for a in args)).numpy()
+        err = float(np.abs(graph.run(dict(zip(("human", "q", "root", "fwd"), args)))[0] - want).max())
+        if not err <= RUNTIME_TOLERANCE_RAD:
+            log.warning("robot %s: onnxruntime shared forecast differs from torch by %.2e (> %.0e): keeping torch",
+                        self.robot, err, RUNTIME_TOLERANCE_RAD)
+            return
+        self._graph, self.runtime = graph, "onnxruntime"
+
+    def _moving_input(self, t: int, j: int) -> tuple[np.ndarray, ...]:
+        """One scene's model input with motion in it (a check on a still pose would pass anything)."""
+        rng = np.random.default_rng(0)
+        human = (self._stick(t) + np.linspace(0, 0.2, t, dtype=np.float32)[:, None, None]
+                 * rng.normal(0, 1, (1, 1, 3)).astype(np.float32))[None]
+        lo, hi = (np.clip(b, -3.0, 3.0) for b in (self.retargeter.lower, self.retargeter.upper))  # continuous joints
+        q = (lo + (hi - lo) * np.linspace(0.3, 0.6, t)[:, None]).astype(np.float32)[None]
+        root = np.stack([np.linspace(1.0, 1.1, t), np.zeros(t), np.full(t, 1.5)], -1).astype(np.float32)[None]
+        fwd = np.tile(np.float32([0.0, -1.0]), (1, t, 1))
+        return human.astype(np.float32), q, root, fwd
+
+    @staticmethod
+    def _stick(t: int) -> np.ndarray:
+        """(t, 22, 3) a stick figure: left is +x, so it has a facing."""
+        from protocol.layouts import J
+
+        pose = np.zeros((t, 22, 3), np.float32)
+        for side, x in (("l", 0.15), ("r", -0.15)):
+            pose[:, J[f"{side}_hip"], 0] = pose[:, J[f"{side}_shoulder"], 0] = x
+            pose[:, J[f"{side}_shoulder"], 1] = 0.5
+        return pose
+
+    def forecast(self, human: np.ndarray, q_past: np.ndarray, root: np.ndarray, fwd: np.ndarray) -> np.ndarray:
+        """One scene: human (To, 22, 3), robot past (To, J), its root (To, 3) and forward (To, 2),
+        world → (H, J) joint angles (unclamped)."""
+        import torch
+
+        feeds = [np.ascontiguousarray(a[None], dtype=np.float32) for a in (human, q_past, root, fwd)]
+        if self._graph is not None:
+            return self._graph.run(dict(zip(("human", "q", "root", "fwd"), feeds)))[0][0]
+        with torch.inference_mode():
+            return self.shared.forecast_with_robot(torch.as_tensor(feeds[0]), self.robot, *(torch.as_tensor(f) for f in
+                                                                                           feeds[1:]))[1][0].numpy()
 
     @classmethod
     def load(cls, cfg: ForecastConfig, profile: Profile, fps: float) -> "SharedRobotForecaster":
@@ -85,30 +165,23 @@ class SharedRobotForecaster:
         if robot is None:
             raise ValueError(f"{profile.path}: robot: hri: shared needs a robot section")
         space = None if cfg.space_checkpoint in ("", "default") else cfg.space_checkpoint
-        retargeter = Retargeter.load(space, robot=robot.name, robot_path=robot.urdf)
+        retargeter = Retargeter.load(space, robot=robot.name, robot_path=robot.urdf,
+                                     runtime="onnxruntime" if cfg.device == "cpu" else "torch")
         shared, _ = shared_train.load(None if cfg.shared_checkpoint in ("", "default") else cfg.shared_checkpoint,
                                       retargeter.model)
         scene = profile.scene(robot.scene)
         human = next(p for p in scene.persons if p != robot.stands_in_for)
-        out = cls(shared, retargeter, robot.name, robot.stands_in_for, human, fps)
+        runtime = "onnxruntime" if cfg.device == "cpu" and cfg.runtime in ("auto", "onnxruntime") else "torch"
+        out = cls(shared, retargeter, robot.name, robot.stands_in_for, human, fps, runtime=runtime)
         out.warm_up()
+        log.info("hri: shared: robot forecast on %s", out.runtime)
         return out
 
     def warm_up(self) -> None:
-        """One forward pass now, so the first live target does not pay torch's first-call cost."""
-        import torch
-
-        from protocol.layouts import J
-
-        t, j = self.observe, len(self.retargeter.joint_names)
-        pose = np.zeros((t, 22, 3), np.float32)  # a stick figure: left is +x, so it has a facing
-        for side, x in (("l", 0.15), ("r", -0.15)):
-            pose[:, J[f"{side}_hip"], 0] = pose[:, J[f"{side}_shoulder"], 0] = x
-            pose[:, J[f"{side}_shoulder"], 1] = 0.5
-        self.retargeter.retarget(pose)  # the fallback robot past's path
-        with torch.inference_mode():
-            self.shared.forecast_with_robot(torch.as_tensor(pose[None]), self.robot, torch.zeros(1, t, j),
-                                            torch.zeros(1, t, 3), torch.ones(1, t, 2))
+        """One forward pass now, so the first live target does not pay a first-call cost."""
+        human, q, root, fwd = self._moving_input(self.observe, len(self.retargeter.joint_names))
+        self.retargeter.retarget(human[0])  # the fallback robot past's path
+        self.forecast(human[0], q[0], root[0], fwd[0])
 
     def robot_past(self, person_obs: np.ndarray, times_ns: np.ndarray, now_ns: int) -> tuple[np.ndarray, str]:
         """(T, J) past joint angles and where they came from (state | command | retargeted)."""
@@ -137,12 +210,8 @@ class SharedRobotForecaster:
         times = input_capture_ns - np.round((self.observe - 1 - np.arange(self.observe)) * 1e9 / self.fps).astype(np.int64)
         q_past, source = self.robot_past(place, times, now_ns)
         with torch.inference_mode():
-            h = torch.as_tensor(human[None], dtype=torch.float32)
-            p = torch.as_tensor(place[None], dtype=torch.float32)
-            fwd, _ = facing(p)
-            _, q = self.shared.forecast_with_robot(h, self.robot, torch.as_tensor(q_past[None], dtype=torch.float32),
-                                                   p[:, :, 0], fwd)
-        res = self.retargeter.clamp(q[0].numpy())
+            fwd = facing(torch.as_tensor(place, dtype=torch.float32))[0].numpy()
+        res = self.retargeter.clamp(self.forecast(human, q_past, place[:, 0], fwd))
         timings = dict(timings_ms)
         timings["hri"] = (time.perf_counter() - t0) * 1e3
         return build_target(self.robot, scene, self.person, self.retargeter.joint_names, self.fps, res.positions,

@@ -133,3 +133,29 @@ def test_robot_past_prefers_state_then_command_then_retargeted_person():
     assert source == "state" and target.joint_names == names and target.positions.shape == (45, len(names))
     assert ((target.positions >= lo - 1e-6) & (target.positions <= hi + 1e-6)).all()
     assert hri.target("s0", ["p0"], obs[:1], now, {})[0] is None  # the robot's place is p1's: absent, none
+
+
+def test_live_shared_forecast_runs_in_onnxruntime_and_matches_torch():
+    """The live robot forecast (``hri: shared``) is the shared-space model's, on either runtime."""
+    import torch
+
+    from echo_model.data.synthetic import generate
+    from echo_model.retarget.shared_forecast import facing
+    from services.hri_shared import RUNTIME_TOLERANCE_RAD, SharedRobotForecaster
+    from services.profile import profile_from_dict
+
+    profile = profile_from_dict(profile_dict("t0", 7447, {"forecast": {"hri": "shared"}}))
+    hri = SharedRobotForecaster.load(profile.services["forecast"], profile, 30.0)
+    assert hri.runtime == "onnxruntime"
+    ref = SharedRobotForecaster(hri.shared, hri.retargeter, hri.robot, hri.person, hri.human, 30.0, runtime="torch")
+    assert ref.runtime == "torch"
+    clip = generate(1, seed=3, duration=3.0)[0].joints
+    for start in (0, 40):  # two windows with motion in them
+        obs = clip[:, start:start + hri.observe].astype(np.float32)
+        q_past = hri.retargeter.retarget(obs[1]).positions
+        fwd = facing(torch.as_tensor(obs[1]))[0].numpy()
+        got = hri.forecast(obs[0], q_past, obs[1][:, 0], fwd)
+        want = ref.forecast(obs[0], q_past, obs[1][:, 0], fwd)
+        assert got.shape == (45, len(hri.retargeter.joint_names))
+        assert np.abs(got - want).max() <= RUNTIME_TOLERANCE_RAD
+        assert np.abs(want - q_past[-1]).max() > 1e-3  # the forecast moves: the check is not on a constant
