@@ -16,7 +16,11 @@ the forecast rate per N. "Keeps up" = every scene forecast at ≥ 95 % of 30 Hz 
 frame period (33.3 ms); the table says where that stops.
 
     python bench/pipeline_bench.py [--json OUT] [--checkpoint P] [--retarget-checkpoint P] [--tiny]
-        [--seconds S] [--scales 1,8,16,24,32]
+        [--seconds S] [--scales 1,8,16,24,32] [--hri retarget|shared]
+
+``--hri shared`` runs part 1 as the ``hri: shared`` profile: the forecast worker publishes the
+robot's JointTarget itself from the shared-space ECHO (its robot past from the command stream),
+no retarget service; the in-process chain does the same in one process.
 
 ``--tiny`` uses small untrained networks (same code path, smaller model) when the shipped weights
 are missing; the table says which model ran.
@@ -180,6 +184,9 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     services = {"router": {}, "ingest": {"source": "synthetic?n=12&seed=5&duration=6", "rate_hz": 30},
                 "forecast": {"checkpoint": ckpt}, "retarget": {"checkpoint": rt_ckpt},
                 "smooth": {"rate_hz": 200, "stale_after_ms": 300}}
+    if args.hri == "shared":
+        services["forecast"]["hri"] = "shared"
+        del services["retarget"]
     profile = write_profile(tmp, ns, port, services, [{"id": "s0", "persons": ["p0", "p1"]}])
     procs = [spawn(["run", "router", "--profile", str(profile)], tmp / "router.log")]
     time.sleep(0.5)
@@ -227,17 +234,20 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     hops = json.loads(hop_out.read_text()) if hop_out.exists() else {}
     res["bare_zenoh_hop"] = summary(hops.get("direct", []))
     res["bare_zenoh_hop_handoff"] = summary(hops.get("handoff", []))
-    res["in_process_chain"] = in_process_chain(profile, args.seconds)
+    res["in_process_chain"] = in_process_chain(profile, args.seconds, args.hri)
+    res["hri"] = args.hri
     return res
 
 
-def in_process_chain(profile_path: Path, seconds: float) -> dict:
+def in_process_chain(profile_path: Path, seconds: float, hri: str = "retarget") -> dict:
     """Frames → Scheduler → Forecaster → make_target → JointSmoother.update → to_command, as
     plain calls at 30 Hz in this process with the services' own objects; ms from capture, and
     under ``stages`` each stage's own time (``forecast``: capture → forecast ready, the frame's
     scheduling included; ``retarget``: make_target; ``smooth``: offer + plan + command), and
     ``retarget_torch``: make_target of the same forecast on the torch runtime (the reference),
-    timed after the chain's own latency is taken."""
+    timed after the chain's own latency is taken. ``hri="shared"``: the target comes from the
+    forecast worker's own ``SharedRobotForecaster`` (robot past = the chain's own commands), as
+    in that profile; ``retarget`` is then that call and there is no ``retarget_torch``."""
     import torch
 
     from services.forecast import Scheduler, load_forecaster, run_batches
@@ -250,9 +260,17 @@ def in_process_chain(profile_path: Path, seconds: float) -> dict:
 
     torch.set_num_threads(1)
     profile = load_profile(profile_path)
-    fcfg, rcfg = profile.services["forecast"], profile.services["retarget"]
-    forecaster, retargeter = load_forecaster(fcfg), load_retargeter(rcfg, profile)
-    reference = Retargeter(retargeter.model, retargeter.robot)  # torch
+    fcfg = profile.services["forecast"]
+    forecaster = load_forecaster(fcfg)
+    shared = None
+    if hri == "shared":
+        from services.hri_shared import SharedRobotForecaster
+
+        shared = SharedRobotForecaster.load(fcfg, profile, forecaster.fps)
+        retargeter = shared.retargeter
+    else:
+        retargeter = load_retargeter(profile.services["retarget"], profile)
+        reference = Retargeter(retargeter.model, retargeter.robot)  # torch
     smoother = build_smoother(profile, "smooth")
     bounds = float32_bounds(smoother.limits.lower, smoother.limits.upper)
     scene = profile.scenes[0]
@@ -274,22 +292,30 @@ def in_process_chain(profile_path: Path, seconds: float) -> dict:
                           model_id=forecaster.model_id, input_capture_time_ns=job.input_capture_ns, seq=job.seq,
                           timings_ms={"inference": ms}, published_time_ns=forecast_ns)
             t0 = time.perf_counter()
-            target = make_target(retargeter, fc, robot, person)
+            if shared is None:
+                target = make_target(retargeter, fc, robot, person)
+            else:
+                target = shared.target(job.scene, job.persons, job.obs, job.input_capture_ns, fc.timings_ms)[0]
             t1 = time.perf_counter()
             cmd = smoother.update(target, time.time_ns())
-            to_command(cmd, robot, list(retargeter.joint_names), i, time.time_ns(), bounds)
+            msg = to_command(cmd, robot, list(retargeter.joint_names), i, time.time_ns(), bounds)
             t2 = time.perf_counter()
+            if shared is not None:  # the worker's robot past: its command stream
+                shared.command.add(msg.joint_names, msg.positions, msg.stamp_ns)
             if i >= forecaster.observe_frames + 30:
                 lat.append((time.time_ns() - capture) / 1e6)
                 stages["forecast"].append((forecast_ns - capture) / 1e6)
                 stages["retarget"].append((t1 - t0) * 1e3)
                 stages["smooth"].append((t2 - t1) * 1e3)
-                t3 = time.perf_counter()
-                make_target(reference, fc, robot, person)
-                stages["retarget_torch"].append((time.perf_counter() - t3) * 1e3)
+                if shared is None:
+                    t3 = time.perf_counter()
+                    make_target(reference, fc, robot, person)
+                    stages["retarget_torch"].append((time.perf_counter() - t3) * 1e3)
         nxt += 1 / 30
         time.sleep(max(0.0, nxt - time.monotonic()))
-    return {**summary(lat), "retarget_runtime": retargeter.runtime,
+    if shared is not None:
+        del stages["retarget_torch"]
+    return {**summary(lat), "retarget_runtime": retargeter.runtime if shared is None else shared.runtime,
             "stages": {name: summary(ms) for name, ms in stages.items()}}
 
 
@@ -380,6 +406,8 @@ def main() -> int:
     ap.add_argument("--skip-chain", action="store_true", help="only part 2 (the scale table)")
     ap.add_argument("--batch-window-ms", type=float, help="the part-2 worker's `batch_window_ms` (default: profile's)")
     ap.add_argument("--forecast-threads", type=int, default=1, help="the part-2 worker's `threads` (profile key)")
+    ap.add_argument("--hri", choices=("retarget", "shared"), default="retarget",
+                    help="part 1's robot path: a retarget service (default) or the forecast worker's `hri: shared`")
     args = ap.parse_args()
     args.scales = [int(x) for x in args.scales.split(",") if x]
     tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_"))
@@ -412,7 +440,8 @@ def main() -> int:
                                          **{k: part.get(k) for k in ("capture_to_command", "in_process_chain",
                                                                      "bare_zenoh_hop", "bare_zenoh_hop_handoff")},
                                          "distribution_ratio": distribution_price(p1) if p1 else None,
-                                         "forecast_threads": args.forecast_threads, "scale": p2, "part1": p1},
+                                         "forecast_threads": args.forecast_threads, "hri": args.hri, "scale": p2,
+                                         "part1": p1},
                                         indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
@@ -425,7 +454,8 @@ def distribution_price(p1: dict) -> dict[str, float | None]:
 
 
 def print_part1(p1: dict) -> None:
-    print("\nPart 1 — one dyad at 30 Hz, all services (ms, capture → first message using it, at a subscriber)")
+    print(f"\nPart 1 — one dyad at 30 Hz, all services, hri: {p1['hri']} "
+          "(ms, capture → first message using it, at a subscriber)")
     print(f"{'stage':<22} {'p50':>8} {'p99':>8} {'max':>8} {'count':>6} {'p50/hop':>8} {'p99/hop':>8}")
     hop = p1["bare_zenoh_hop"]
     fmt = lambda v: f"{'-':>8}" if v is None else f"{v:8.2f}"  # noqa: E731
