@@ -21,6 +21,22 @@ forecast is its last observed pose plus the trunk's xyz change plus the frozen d
 its xyz part is the frozen human decoder's reading of its robot latent (robot encoder → human
 decoder), so it still enters only through its robot encoder and leaves through its robot
 decoder; training shows person 1 that way half the time, as a robot would look.
+
+``human_prior`` (needs ``human_residual``; issue 11's human accuracy, the long horizons): a
+human agent's forecast starts from a frozen per-person path instead of from its last observed
+pose: the siMLPe path inside the shipped xyz ECHO (``EchoConfig.simlpe_path``; its weights are
+copied out of ``echo_default.pt`` by :meth:`SharedForecaster.load_prior` and stored with the
+shared checkpoint), run on the agent's own observed xyz poses. The path's forecast is turned into
+tokens (:meth:`SharedForecaster.human_tokens`) and the trunk's residual is taken to those instead
+of to the last observed token: forecast token = path token + trunk change, and the pose is read
+back relative to the path token (its xyz part plus the frozen decoder's change from the path's
+latent). With the zero-initialised decoder an untrained model forecasts exactly the path. With
+``prior_gate`` the path's token change from the last observed token is scaled by a learned weight
+per future frame and token number (initialised to 1). A robot agent has no xyz past, so no path:
+its forecast token is the trunk's, read by its robot decoder, as without the switch.
+With ``prior_input`` the trunk also sees the path: a human agent's future frames in the window
+are padded with the path's tokens instead of the last observed one (as the xyz ECHO's path pads
+its window without ``path_gate``); the robot's are padded with its last token, as before.
 """
 
 from __future__ import annotations
@@ -51,6 +67,16 @@ class SharedForecastConfig(WindowConfig):
     n_refine: int = 2
     dropout: float = 0.1
     human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
+    human_prior: bool = False  # a human's forecast corrects the frozen ECHO path's (needs human_residual)
+    prior_blocks: int = 12  # temporal blocks of that path (as the shipped ECHO's simlpe_blocks)
+    prior_gate: bool = False  # with human_prior: learned weight on the path's change, per frame and token number
+    prior_input: bool = False  # with human_prior: the trunk also sees the path's forecast (its window's future)
+
+    def __post_init__(self) -> None:
+        if self.human_prior and not self.human_residual:
+            raise ValueError("human_prior needs human_residual (the path's forecast lives in the xyz part)")
+        if (self.prior_gate or self.prior_input) and not self.human_prior:
+            raise ValueError("prior_gate and prior_input need human_prior")
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -133,11 +159,64 @@ class SharedForecaster(nn.Module):
                           residual_last_pose=True, person_frame=False, center_persons=False)
         self.echo = EchoModel(ecfg, TokenEncoder(self.token_dim, c.d_model, pose_dim),
                               TokenDecoder(self.token_dim, self.packed_joints, c.d_model))
+        self.prior = None
+        self.prior_source: dict = {}
+        if c.human_prior:
+            from echo_model.forecast.simlpe import SiMLPeCore
+
+            # Untrained until load_prior (or a checkpoint) fills it; an untrained path is zero-velocity.
+            self.prior = SiMLPeCore(22, c.observe, c.horizon, c.prior_blocks).eval()
+            for p in self.prior.parameters():
+                p.requires_grad_(False)
+            if c.prior_gate:
+                # Registered on the trunk so it is saved, resumed and loaded with the trunk's weights.
+                self.echo.prior_gate = nn.Parameter(torch.ones(c.horizon, self.token_dim))
 
     def train(self, mode: bool = True) -> "SharedForecaster":
         super().train(mode)
         self.space.eval()  # frozen, always
+        if self.prior is not None:
+            self.prior.eval()
         return self
+
+    # ------------------------------------------------------------------ the frozen path (human_prior)
+    def load_prior(self, checkpoint=None) -> dict:
+        """Copy the per-person siMLPe path out of an xyz ECHO checkpoint (default: the shipped
+        ``echo_default.pt``) into the frozen prior. Returns where it came from (path, sha256)."""
+        import hashlib
+        from pathlib import Path
+
+        from echo_model.forecast import checkpoint as ckpt_io
+
+        if self.prior is None:
+            raise ValueError("load_prior: this model has no human_prior")
+        path = ckpt_io.DEFAULT_ECHO if checkpoint in (None, "", "default") else Path(checkpoint)
+        ck = ckpt_io.load(path)
+        cfg = ck.config
+        want = (22, self.config.observe, self.config.horizon, self.config.prior_blocks)
+        if ck.kind != "echo" or not getattr(cfg, "simlpe_path", False) or (
+                cfg.num_joints, cfg.observe, cfg.horizon, cfg.simlpe_blocks) != want:
+            raise ckpt_io.CheckpointError(f"checkpoint {path}: no per-person path of (joints, observe, horizon, "
+                                          f"blocks) {want}")
+        state = {k[len("simlpe."):]: v for k, v in ck.state_dict.items() if k.startswith("simlpe.")}
+        self.prior.load_state_dict(state)
+        self.prior_source = {"checkpoint": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+                             "code_version": ck.code_version}
+        return self.prior_source
+
+    def prior_tokens(self, poses: Tensor) -> Tensor:
+        """(B, To, 22, 3) observed scene-frame poses of a human → (B, H, token_dim) tokens of the frozen
+        path's forecast (the path puts the person in its own frame, so the scene frame is moot)."""
+        from echo_model.forecast.simlpe import residual_forecast
+
+        with torch.no_grad():
+            return self.human_tokens(residual_forecast(self.prior, poses[:, None])[:, 0])
+
+    def prior_reference(self, last: Tensor, prior: Tensor) -> Tensor:
+        """A human agent's last observed token (B, 1, F) and path tokens (B, H, F) → the tokens its
+        forecast is a change from: the path's (with ``prior_gate``: last + gate * (path - last))."""
+        gate = getattr(self.echo, "prior_gate", None)
+        return prior if gate is None else last + gate * (prior - last)
 
     # ------------------------------------------------------------------ tokens
     def human_tokens(self, poses: Tensor) -> Tensor:
@@ -182,7 +261,8 @@ class SharedForecaster(nn.Module):
         """(B, T, token_dim) → (B, T, 22, 3) scene-frame poses through the frozen human decoder.
 
         With ``human_residual``: the token's xyz part (last observed pose + the trunk's change) plus
-        the frozen decoder's change from ``last`` (B, 1, token_dim), the last observed token."""
+        the frozen decoder's change from ``last`` (B, 1, token_dim), the last observed token (with
+        ``human_prior``: (B, T, token_dim), the path's tokens, :meth:`forecast_tokens`)."""
         lat = self.space.config.latent_dim
         local = self._decoded_local(tokens[..., :lat])
         if self.config.human_residual:
@@ -200,11 +280,46 @@ class SharedForecaster(nn.Module):
         return self.space.decode_robot(robot, tokens[..., :lat].reshape(b * t, lat)).reshape(b, t, -1)
 
     # ------------------------------------------------------------------ forecast
+    def _pack(self, tokens: Tensor) -> Tensor:
+        return nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
+
     def forward_tokens(self, tokens: Tensor) -> Tensor:
-        """(B, 2, To, token_dim) → (B, 2, H, token_dim) forecast tokens."""
-        packed = nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
-        out = self.echo(packed, need_ind=False)["pred"]
+        """(B, 2, To, token_dim) → (B, 2, H, token_dim) forecast tokens (the trunk's, residual to the
+        last observed token; :meth:`forecast_tokens` adds the paths of ``human_prior``)."""
+        out = self.echo(self._pack(tokens), need_ind=False)["pred"]
         return out.flatten(-2)[..., :self.token_dim]
+
+    def _trunk_on(self, tokens: Tensor, ref: Tensor) -> Tensor:
+        """ECHO's forward (as :class:`EchoModel` with this model's switches: no person frame, no
+        centring, no text, no DCT, one frame per token) with the future padded by ``ref``
+        (B, 2, H, F) and the decoder's change added to it, instead of the last observed token."""
+        e, c = self.echo, self.echo.config
+        b, p = tokens.shape[:2]
+        padded = self._pack(torch.cat([tokens, ref], dim=2))
+        h = (e.encoder(padded) + e.time_emb + e.person_emb[:p, None]).reshape(b * p, e.tokens, -1)
+        h = e.self_attn(h)
+        for block in e.temporal or ():
+            h = block(h)
+        h = h.reshape(b, p, e.tokens, -1)
+        h0, h1 = h[:, 0], h[:, 1]
+        for blk0, blk1 in zip(e.refine_0, e.refine_1):
+            h0 = blk0(h0, h1)
+            h1 = blk1(h1, h0)
+        out = e.decoder(e.out_norm(torch.stack([h0, h1], dim=1)[:, :, c.observe:]))
+        return out.flatten(-2)[..., :self.token_dim] + ref
+
+    def forecast_tokens(self, tokens: Tensor, priors: tuple[Tensor | None, Tensor | None] = (None, None)
+                        ) -> tuple[Tensor, Tensor]:
+        """(B, 2, To, F) observed tokens and, per agent, its path's tokens (B, H, F) or None (a robot,
+        or no ``human_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
+        (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the (gated) path's."""
+        last = tokens[:, :, -1:]
+        h = self.config.horizon
+        ref = torch.stack([last[:, i].expand(-1, h, -1) if priors[i] is None else self.prior_reference(last[:, i], priors[i])
+                           for i in (0, 1)], dim=1)
+        if self.config.prior_input and any(pr is not None for pr in priors):
+            return self._trunk_on(tokens, ref), ref
+        return self.forward_tokens(tokens) + (ref - last), ref
 
     @staticmethod
     def scene_frame(human_obs: Tensor) -> tuple[Tensor, Tensor]:
@@ -216,8 +331,9 @@ class SharedForecaster(nn.Module):
         origin, rot = self.scene_frame(obs[:, 0])
         x = to_frame(obs, origin, rot)
         tok = torch.stack([self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])], dim=1)
-        pred = self.forward_tokens(tok)
-        poses = torch.stack([self.human_pose(pred[:, i], tok[:, i, -1:]) for i in (0, 1)], dim=1)
+        priors = (None, None) if self.prior is None else (self.prior_tokens(x[:, 0]), self.prior_tokens(x[:, 1]))
+        pred, ref = self.forecast_tokens(tok, priors)
+        poses = torch.stack([self.human_pose(pred[:, i], ref[:, i]) for i in (0, 1)], dim=1)
         return from_frame(poses, origin, rot), pred
 
     def forecast_with_robot(self, human_obs: Tensor, robot: str, robot_q: Tensor, robot_root: Tensor,
@@ -230,5 +346,6 @@ class SharedForecaster(nn.Module):
         f3 = torch.stack([robot_forward[..., 0], torch.zeros_like(robot_forward[..., 0]), robot_forward[..., 1]], -1)
         f3 = torch.einsum("bij,btj->bti", rot, f3)
         tok = torch.stack([self.human_tokens(x), self.robot_tokens(robot, robot_q, root, f3[..., [0, 2]])], dim=1)
-        pred = self.forward_tokens(tok)
-        return from_frame(self.human_pose(pred[:, 0], tok[:, 0, -1:]), origin, rot), self.robot_joints(robot, pred[:, 1])
+        # a path for the human only: the robot has no xyz past, its future is its trunk token
+        pred, ref = self.forecast_tokens(tok, (None if self.prior is None else self.prior_tokens(x), None))
+        return from_frame(self.human_pose(pred[:, 0], ref[:, 0]), origin, rot), self.robot_joints(robot, pred[:, 1])

@@ -9,6 +9,11 @@ With ``human_residual`` the token loss covers the latent and root part only (the
 scored by the pose loss), and a sample's person 1 is shown robot-like (its xyz part read back
 from its latent, :meth:`SharedForecaster.robot_like`) with probability ``robot_like_p``: at run
 time the robot agent has no xyz pose of its own, and training must have seen that.
+
+With ``human_prior`` the frozen path's forecast of each person (its tokens) is computed with the
+windows' tokens; a human agent's forecast tokens are the path's plus the trunk's change
+(:meth:`SharedForecaster.forecast_tokens`) for both losses. A person 1 shown robot-like has no path
+(a robot has none): its tokens are the trunk's, as without the switch.
 """
 
 from __future__ import annotations
@@ -71,9 +76,11 @@ class TokenWindows:
     fut: torch.Tensor  # (N, 2, H, F)
     fut_pose: torch.Tensor  # (N, 2, H, 22, 3) scene frame
     fut_valid: torch.Tensor  # (N, 2, H, 22)
+    prior: torch.Tensor | None = None  # (N, 2, H, F) tokens of the frozen path's forecast (human_prior)
 
     def take(self, idx: torch.Tensor) -> "TokenWindows":
-        return TokenWindows(self.obs[idx], self.fut[idx], self.fut_pose[idx], self.fut_valid[idx])
+        return TokenWindows(self.obs[idx], self.fut[idx], self.fut_pose[idx], self.fut_valid[idx],
+                            None if self.prior is None else self.prior[idx])
 
 
 @torch.no_grad()
@@ -87,21 +94,28 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
         origin, rot = model.scene_frame(o[:, 0])
         xo, xf = to_frame(o, origin, rot), to_frame(f, origin, rot)
         tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
-        parts.append((tok(xo), tok(xf), xf))
-    return TokenWindows(*(torch.cat(x) for x in zip(*parts)), fut_valid)
+        part = (tok(xo), tok(xf), xf)
+        if model.prior is not None:
+            part += (torch.stack([model.prior_tokens(xo[:, 0]), model.prior_tokens(xo[:, 1])], 1),)
+        parts.append(part)
+    cat = [torch.cat(x) for x in zip(*parts)]
+    return TokenWindows(*cat[:3], fut_valid, *cat[3:])
 
 
 def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
-               fut_valid: torch.Tensor, frames: torch.Tensor, token_weight: float) -> dict[str, torch.Tensor]:
-    """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``."""
-    pred = model.forward_tokens(obs_tok)  # (B, 2, H, F)
+               fut_valid: torch.Tensor, frames: torch.Tensor, token_weight: float, prior: torch.Tensor | None = None,
+               prior_agents: tuple[bool, bool] = (True, True)) -> dict[str, torch.Tensor]:
+    """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``.
+    ``prior`` (B, 2, H, F): the frozen path's tokens (human_prior), used for the ``prior_agents``."""
+    priors = (None, None) if prior is None else tuple(prior[:, i] if prior_agents[i] else None for i in (0, 1))
+    pred, ref = model.forecast_tokens(obs_tok, priors)  # (B, 2, H, F) each
     fm = fut_valid.any(dim=-1).float()[..., None]  # frames with any real joint (not padding)
     core = model.core_dim
     tok = (((pred[..., :core] - fut_tok[..., :core]) ** 2) * fm).sum() / (fm.sum() * core).clamp_min(1.0)
     sub = pred[:, :, frames]  # (B, 2, k, F)
     b = sub.shape[0]
-    last = obs_tok[:, :, -1:].reshape(b * 2, 1, -1)
-    poses = model.human_pose(sub.reshape(b * 2, len(frames), -1), last).reshape(b, 2, len(frames), 22, 3)
+    ref = ref[:, :, frames].reshape(b * 2, len(frames), -1)
+    poses = model.human_pose(sub.reshape(b * 2, len(frames), -1), ref).reshape(b, 2, len(frames), 22, 3)
     err = (poses - fut_pose[:, :, frames]).norm(dim=-1)
     m = fut_valid[:, :, frames].float()
     pose = (err * m).sum() / m.sum().clamp_min(1.0)
@@ -154,10 +168,12 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
             tw = tokenize(model, obs, fut, fut_v)
         frames = torch.as_tensor(np.sort(rng.choice(horizon, min(pose_frames, horizon), replace=False)))
         obs_tok = tw.obs
-        if model.config.human_residual and rng.random() < cfg.robot_like_p:
+        robot_like = model.config.human_residual and rng.random() < cfg.robot_like_p
+        if robot_like:
             with torch.no_grad():
                 obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
-        terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight)
+        terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight, tw.prior,
+                           (True, not robot_like))
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -189,6 +205,8 @@ def save(path: str | Path, model: SharedForecaster, meta: dict) -> Path:
     torch.save({"format": FORMAT, "config": model.config.to_dict(), "latent_dim": model.space.config.latent_dim,
                 "human_fingerprint": human_fingerprint(model.space), "echo_config": model.echo.config.to_dict(),
                 "state_dict": model.echo.state_dict(),
+                **({"prior_state_dict": model.prior.state_dict(), "prior_source": model.prior_source}
+                   if model.prior is not None else {}),
                 "meta": meta}, path)
     return path
 
@@ -218,4 +236,12 @@ def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster,
         model.echo.load_state_dict(blob["state_dict"])
     except RuntimeError as exc:
         raise CheckpointError(f"shared forecast checkpoint {path}: weights do not fit this ECHO trunk ({exc})") from exc
+    if model.prior is not None:  # human_prior: the frozen path travels with the checkpoint
+        if "prior_state_dict" not in blob:
+            raise CheckpointError(f"shared forecast checkpoint {path}: human_prior but no prior_state_dict")
+        try:
+            model.prior.load_state_dict(blob["prior_state_dict"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"shared forecast checkpoint {path}: prior weights do not fit ({exc})") from exc
+        model.prior_source = dict(blob.get("prior_source", {}))
     return model.eval(), blob.get("meta", {})

@@ -295,6 +295,15 @@ def register(app: typer.Typer) -> None:
         layers: int = typer.Option(1, "--layers", min=1, help="Self-attention layers and refinement iterations."),
         human_residual: bool = typer.Option(False, "--human-residual/--latent-only",
                                             help="A human's own xyz pose beside the frozen latent (in and out)."),
+        human_prior: bool = typer.Option(False, "--human-prior/--no-human-prior",
+                                         help="With --human-residual: a human's forecast corrects the frozen per-person "
+                                              "path of the xyz ECHO (--prior-echo) instead of holding its last pose."),
+        prior_gate: bool = typer.Option(False, "--prior-gate/--no-prior-gate",
+                                        help="With --human-prior: learned weight on the path per future frame."),
+        prior_input: bool = typer.Option(False, "--prior-input/--no-prior-input",
+                                         help="With --human-prior: the trunk's window is padded with the path's forecast."),
+        prior_echo: Optional[Path] = typer.Option(None, "--prior-echo",
+                                                  help="xyz ECHO checkpoint whose path is the prior (default: shipped)."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
         augment: bool = typer.Option(False, "--augment/--no-augment",
                                      help="ECHO's augmentation per batch: mirror, person swap (and --speed)."),
@@ -315,10 +324,19 @@ def register(app: typer.Typer) -> None:
 
         if speed and not augment:
             raise typer.BadParameter("--speed needs --augment (it is part of the augmentation)", param_hint="--speed")
+        if human_prior and not human_residual:
+            raise typer.BadParameter("--human-prior needs --human-residual (the path's forecast is xyz)",
+                                     param_hint="--human-prior")
+        if (prior_gate or prior_input or prior_echo) and not human_prior:
+            raise typer.BadParameter("--prior-gate, --prior-input and --prior-echo need --human-prior",
+                                     param_hint="--prior-gate")
         torch.set_num_threads(threads)
         space, _, _ = ck.load(checkpoint)
-        fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual)
+        fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual,
+                                    human_prior=human_prior, prior_gate=prior_gate, prior_input=prior_input)
         model = SharedForecaster(space, fcfg)
+        if human_prior:
+            model.load_prior(prior_echo)
         w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
         cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit, augment=augment,
                                    speed=speed)
@@ -334,12 +352,16 @@ def register(app: typer.Typer) -> None:
         summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
                    "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + (
+                   ["--human-prior"] if human_prior else []) + (["--prior-gate"] if prior_gate else []) + (
+                   ["--prior-input"] if prior_input else []) + (
+                   ["--prior-echo", str(prior_echo)] if prior_echo else []) + (
                    ["--augment", "--speed", str(speed)] if augment else []) + [
                    "--lr", str(lr), "--seed", str(seed),
                    "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
                    ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
         meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),
                 "train_config": cfg.to_dict(), "torch_threads": threads,
+                **({"prior": model.prior_source} if human_prior else {}),
                 **{k: v for k, v in summary.items() if k != "history"}}
         st.save(out, model, meta)
         _write_json(out.with_suffix(".json"), {**meta, "history": summary["history"]})

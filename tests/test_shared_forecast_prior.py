@@ -1,0 +1,186 @@
+"""Shared-space ECHO with ``human_prior``: a human's forecast corrects the frozen ECHO path's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from echo_model.forecast import checkpoint as fck
+from echo_model.forecast.simlpe import residual_forecast
+from echo_model.retarget import shared_train as st
+from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
+from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
+
+torch.set_num_threads(1)
+ROBOT = "toy"
+
+
+def _space() -> SharedSpace:
+    torch.manual_seed(0)
+    m = SharedSpace(SharedSpaceConfig(latent_dim=6, hidden=16, layers=1, robots={ROBOT: 5}))
+    m.set_robot_limits(ROBOT, -np.ones(5, np.float32), np.ones(5, np.float32))
+    return m.eval()
+
+
+def _obs(to: int, b: int = 2) -> torch.Tensor:
+    """(B, 2, To, 22, 3): two people facing each other, moving non-linearly (the path has work to do)."""
+    g = torch.Generator().manual_seed(1)
+    x = 0.3 * torch.randn(b, 2, 1, 22, 3, generator=g).expand(-1, -1, to, -1, -1).clone()
+    x[..., 1] += torch.linspace(0, 1.6, 22)
+    x[..., 1, 0], x[..., 2, 0], x[..., 16, 0], x[..., 17, 0] = 0.15, -0.15, 0.2, -0.2  # left is +x
+    x[:, 1, ..., 0] *= -1
+    x[:, 1, ..., 2] += 1.5
+    t = torch.arange(to, dtype=torch.float32)[:, None, None]
+    wave = 0.05 * torch.sin(0.3 * t + torch.arange(22, dtype=torch.float32)[:, None])
+    return x + 0.01 * t + wave
+
+
+def _model(prior: bool = True, gate: bool = False, space: SharedSpace | None = None,
+           prior_input: bool = False) -> SharedForecaster:
+    torch.manual_seed(0)
+    m = SharedForecaster(space or _space(), SharedForecastConfig(
+        d_model=16, n_heads=2, n_self_layers=1, n_refine=1, dropout=0.0, human_residual=True,
+        human_prior=prior, prior_gate=gate, prior_input=prior_input))
+    if prior:
+        m.load_prior()  # the shipped ECHO's per-person path
+    return m.eval()
+
+
+def _shipped_path(obs: torch.Tensor) -> torch.Tensor:
+    """The shipped xyz ECHO's own path forecast (``out["base"]``) of each person."""
+    echo = fck.load(fck.DEFAULT_ECHO).build()
+    with torch.no_grad():
+        return echo(obs, None, None, need_ind=True)["base"]
+
+
+def test_prior_needs_human_residual():
+    with pytest.raises(ValueError, match="human_residual"):
+        SharedForecastConfig(human_prior=True)
+    with pytest.raises(ValueError, match="human_prior"):
+        SharedForecastConfig(human_residual=True, prior_gate=True)
+    with pytest.raises(ValueError, match="human_prior"):
+        SharedForecastConfig(human_residual=True, prior_input=True)
+
+
+def test_trunk_with_the_last_token_as_padding_is_echos_own_forward():
+    """`_trunk_on` (the window padded by given tokens) is EchoModel's forward when those are the last token."""
+    m = _model()
+    for p in m.echo.decoder.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    x = torch.randn(3, 2, 15, m.token_dim)
+    with torch.no_grad():
+        want = m.forward_tokens(x)
+        got = m._trunk_on(x, x[:, :, -1:].expand(-1, -1, m.config.horizon, -1))
+    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("gate,prior_input", [(False, False), (True, False), (False, True)])
+def test_untrained_prior_model_forecasts_exactly_the_shipped_path(gate, prior_input):
+    """Zero decoder: the human forecast is the frozen ECHO path's, not the last observed pose."""
+    obs = _obs(15)
+    m = _model(gate=gate, prior_input=prior_input)
+    with torch.no_grad():
+        pred, _ = m.forecast_humans(obs)
+        q = torch.rand(2, 15, 5) * 2 - 1
+        human, _ = m.forecast_with_robot(obs[:, 0], ROBOT, q, obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2))
+    path = _shipped_path(obs)
+    np.testing.assert_allclose(pred.numpy(), path.numpy(), atol=1e-5)
+    np.testing.assert_allclose(human.numpy(), path[:, 0].numpy(), atol=1e-5)
+    assert (path - obs[:, :, -1:]).norm(dim=-1).mean() > 0.01  # the path is not "hold the last pose"
+
+
+def test_robot_agent_is_unchanged_by_the_prior():
+    """Same trunk weights with and without the switch: the robot's joints are identical."""
+    space = _space()
+    on, off = _model(True, space=space), _model(False, space=space)
+    off.echo.load_state_dict(on.echo.state_dict())
+    for p in on.echo.decoder.parameters():  # a trained-looking (non-zero) decoder
+        torch.nn.init.normal_(p, std=0.1)
+    off.echo.load_state_dict(on.echo.state_dict())
+    obs = _obs(15)
+    q = torch.rand(2, 15, 5) * 2 - 1
+    root, fwd = obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2)
+    with torch.no_grad():
+        h_on, j_on = on.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
+        h_off, j_off = off.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
+    np.testing.assert_array_equal(j_on.numpy(), j_off.numpy())
+    assert (h_on - h_off).abs().max() > 1e-3  # the human's forecast does change
+
+
+class _Windows:
+    def __init__(self, obs: torch.Tensor) -> None:
+        self.obs, self.fut = obs[:, :, :15].numpy(), obs[:, :, 15:].numpy()
+        self.obs_valid, self.fut_valid = np.ones(self.obs.shape[:-1], bool), np.ones(self.fut.shape[:-1], bool)
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
+@pytest.mark.parametrize("gate,prior_input", [(False, False), (True, False), (False, True)])
+def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path, gate, prior_input):
+    obs = _obs(60, b=4)
+    m = _model(gate=gate, prior_input=prior_input)
+    prior0 = {k: v.clone() for k, v in m.prior.state_dict().items()}
+    assert all(not p.requires_grad for p in m.prior.parameters())
+    # gradients reach the trunk (and the gate) but never the path
+    w = st.tokenize(m, obs[:, :, :15], obs[:, :, 15:], torch.ones(4, 2, 45, 22, dtype=torch.bool))
+    m.train()
+    terms = st.loss_terms(m, w.obs, w.fut, w.fut_pose, w.fut_valid, torch.arange(0, 45, 6), 1.0, w.prior)
+    terms["total"].backward()
+    assert all(p.grad is None for p in m.prior.parameters())
+    assert m.echo.decoder.net[-1].weight.grad.abs().sum() > 0
+    if gate:
+        assert m.echo.prior_gate.grad.abs().sum() > 0
+    m.zero_grad(set_to_none=True)
+    summary = st.train_shared(m, _Windows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
+    assert summary["steps_done"] == 3 and np.isfinite(summary["history"][-1]["pose_m"])
+    for k, v in m.prior.state_dict().items():
+        assert torch.equal(v, prior0[k]), k
+    path = st.save(tmp_path / "sf.pt", m, {"command": "test"})
+    # a fresh model with an untrained (zero-velocity) path gets the path back from the checkpoint alone
+    loaded, _ = st.load(path, m.space)
+    assert loaded.config.human_prior and loaded.config.prior_gate == gate and loaded.config.prior_input == prior_input
+    assert loaded.prior_source["sha256"] == m.prior_source["sha256"]
+    for k, v in m.prior.state_dict().items():
+        assert torch.equal(loaded.prior.state_dict()[k], v), k
+    with torch.no_grad():
+        np.testing.assert_allclose(loaded.forecast_humans(obs[:, :, :15])[0].numpy(),
+                                   m.forecast_humans(obs[:, :, :15])[0].numpy(), atol=1e-6)
+    blob = torch.load(path, weights_only=True)
+    del blob["prior_state_dict"]
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="prior_state_dict"):
+        st.load(tmp_path / "bad.pt", m.space)
+
+
+def test_prior_tokens_are_the_path_forecast():
+    m = _model()
+    obs = _obs(15)
+    with torch.no_grad():
+        tok = m.prior_tokens(obs[:, 0])
+        want = residual_forecast(m.prior, obs[:, :1])[:, 0]
+        np.testing.assert_allclose(m.human_pose(tok, tok).numpy(), want.numpy(), atol=1e-5)
+
+
+def test_cli_trains_a_self_contained_prior_checkpoint(tmp_path):
+    from typer.testing import CliRunner
+
+    from echo_model.retarget import checkpoint as ck
+    from services.cli import app
+
+    runner = CliRunner()
+    data = "synthetic?n=2&seed=3&duration=2.5"
+    out = tmp_path / "sf.pt"
+    r = runner.invoke(app, ["hri", "train", "--out", str(out), "--data", data, "--steps", "2", "--batch", "4",
+                            "--d-model", "16", "--human-prior"])
+    assert r.exit_code != 0 and "--human-residual" in r.output
+    r = runner.invoke(app, ["hri", "train", "--out", str(out), "--data", data, "--steps", "2", "--batch", "4",
+                            "--d-model", "16", "--human-residual", "--human-prior", "--prior-gate", "--prior-input"])
+    assert r.exit_code == 0, r.output
+    model, meta = st.load(out, ck.load(None)[0])
+    assert model.config.human_prior and model.config.prior_gate and model.config.prior_input
+    assert "--human-prior --prior-gate --prior-input" in meta["command"] and meta["prior"]["checkpoint"].endswith("echo_default.pt")
+    shipped = fck.load(fck.DEFAULT_ECHO).state_dict
+    for k, v in model.prior.state_dict().items():
+        torch.testing.assert_close(v, shipped["simlpe." + k])
