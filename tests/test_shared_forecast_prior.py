@@ -36,12 +36,11 @@ def _obs(to: int, b: int = 2) -> torch.Tensor:
     return x + 0.01 * t + wave
 
 
-def _model(prior: bool = True, gate: bool = False, space: SharedSpace | None = None,
-           prior_input: bool = False) -> SharedForecaster:
+def _model(prior: bool = True, space: SharedSpace | None = None) -> SharedForecaster:
     torch.manual_seed(0)
     m = SharedForecaster(space or _space(), SharedForecastConfig(
         d_model=16, n_heads=2, n_self_layers=1, n_refine=1, dropout=0.0, human_residual=True,
-        human_prior=prior, prior_gate=gate, prior_input=prior_input))
+        human_prior=prior))
     if prior:
         m.load_prior()  # the shipped ECHO's per-person path
     return m.eval()
@@ -57,29 +56,12 @@ def _shipped_path(obs: torch.Tensor) -> torch.Tensor:
 def test_prior_needs_human_residual():
     with pytest.raises(ValueError, match="human_residual"):
         SharedForecastConfig(human_prior=True)
-    with pytest.raises(ValueError, match="human_prior"):
-        SharedForecastConfig(human_residual=True, prior_gate=True)
-    with pytest.raises(ValueError, match="human_prior"):
-        SharedForecastConfig(human_residual=True, prior_input=True)
 
 
-def test_trunk_with_the_last_token_as_padding_is_echos_own_forward():
-    """`_trunk_on` (the window padded by given tokens) is EchoModel's forward when those are the last token."""
-    m = _model()
-    for p in m.echo.decoder.parameters():
-        torch.nn.init.normal_(p, std=0.1)
-    x = torch.randn(3, 2, 15, m.token_dim)
-    with torch.no_grad():
-        want = m.forward_tokens(x)
-        got = m._trunk_on(x, x[:, :, -1:].expand(-1, -1, m.config.horizon, -1))
-    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
-
-
-@pytest.mark.parametrize("gate,prior_input", [(False, False), (True, False), (False, True)])
-def test_untrained_prior_model_forecasts_exactly_the_shipped_path(gate, prior_input):
+def test_untrained_prior_model_forecasts_exactly_the_shipped_path():
     """Zero decoder: the human forecast is the frozen ECHO path's, not the last observed pose."""
     obs = _obs(15)
-    m = _model(gate=gate, prior_input=prior_input)
+    m = _model()
     with torch.no_grad():
         pred, _ = m.forecast_humans(obs)
         q = torch.rand(2, 15, 5) * 2 - 1
@@ -117,21 +99,18 @@ class _Windows:
         return len(self.obs)
 
 
-@pytest.mark.parametrize("gate,prior_input", [(False, False), (True, False), (False, True)])
-def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path, gate, prior_input):
+def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path):
     obs = _obs(60, b=4)
-    m = _model(gate=gate, prior_input=prior_input)
+    m = _model()
     prior0 = {k: v.clone() for k, v in m.prior.state_dict().items()}
     assert all(not p.requires_grad for p in m.prior.parameters())
-    # gradients reach the trunk (and the gate) but never the path
+    # gradients reach the trunk but never the path
     w = st.tokenize(m, obs[:, :, :15], obs[:, :, 15:], torch.ones(4, 2, 45, 22, dtype=torch.bool))
     m.train()
     terms = st.loss_terms(m, w.obs, w.fut, w.fut_pose, w.fut_valid, torch.arange(0, 45, 6), 1.0, w.prior)
     terms["total"].backward()
     assert all(p.grad is None for p in m.prior.parameters())
     assert m.echo.decoder.net[-1].weight.grad.abs().sum() > 0
-    if gate:
-        assert m.echo.prior_gate.grad.abs().sum() > 0
     m.zero_grad(set_to_none=True)
     summary = st.train_shared(m, _Windows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
     assert summary["steps_done"] == 3 and np.isfinite(summary["history"][-1]["pose_m"])
@@ -140,7 +119,7 @@ def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path, gate, prior_i
     path = st.save(tmp_path / "sf.pt", m, {"command": "test"})
     # a fresh model with an untrained (zero-velocity) path gets the path back from the checkpoint alone
     loaded, _ = st.load(path, m.space)
-    assert loaded.config.human_prior and loaded.config.prior_gate == gate and loaded.config.prior_input == prior_input
+    assert loaded.config.human_prior
     assert loaded.prior_source["sha256"] == m.prior_source["sha256"]
     for k, v in m.prior.state_dict().items():
         assert torch.equal(loaded.prior.state_dict()[k], v), k
@@ -176,11 +155,11 @@ def test_cli_trains_a_self_contained_prior_checkpoint(tmp_path):
                             "--d-model", "16", "--human-prior"])
     assert r.exit_code != 0 and "--human-residual" in r.output
     r = runner.invoke(app, ["hri", "train", "--out", str(out), "--data", data, "--steps", "2", "--batch", "4",
-                            "--d-model", "16", "--human-residual", "--human-prior", "--prior-gate", "--prior-input"])
+                            "--d-model", "16", "--human-residual", "--human-prior"])
     assert r.exit_code == 0, r.output
     model, meta = st.load(out, ck.load(None)[0])
-    assert model.config.human_prior and model.config.prior_gate and model.config.prior_input
-    assert "--human-prior --prior-gate --prior-input" in meta["command"] and meta["prior"]["checkpoint"].endswith("echo_default.pt")
+    assert model.config.human_prior
+    assert "--human-residual --human-prior" in meta["command"] and meta["prior"]["checkpoint"].endswith("echo_default.pt")
     shipped = fck.load(fck.DEFAULT_ECHO).state_dict
     for k, v in model.prior.state_dict().items():
         torch.testing.assert_close(v, shipped["simlpe." + k])

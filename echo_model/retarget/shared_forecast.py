@@ -30,13 +30,10 @@ shared checkpoint), run on the agent's own observed xyz poses. The path's foreca
 tokens (:meth:`SharedForecaster.human_tokens`) and the trunk's residual is taken to those instead
 of to the last observed token: forecast token = path token + trunk change, and the pose is read
 back relative to the path token (its xyz part plus the frozen decoder's change from the path's
-latent). With the zero-initialised decoder an untrained model forecasts exactly the path. With
-``prior_gate`` the path's token change from the last observed token is scaled by a learned weight
-per future frame and token number (initialised to 1). A robot agent has no xyz past, so no path:
-its forecast token is the trunk's, read by its robot decoder, as without the switch.
-With ``prior_input`` the trunk also sees the path: a human agent's future frames in the window
-are padded with the path's tokens instead of the last observed one (as the xyz ECHO's path pads
-its window without ``path_gate``); the robot's are padded with its last token, as before.
+latent). With the zero-initialised decoder an untrained model forecasts exactly the path. A
+robot agent has no xyz past, so no path: its forecast token is the trunk's, read by its robot
+decoder, as without the switch. (Tried on val and dropped, docs/robots.md: a learned per-frame
+weight on the path, and the trunk's window padded with the path's tokens.)
 """
 
 from __future__ import annotations
@@ -69,14 +66,10 @@ class SharedForecastConfig(WindowConfig):
     human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
     human_prior: bool = False  # a human's forecast corrects the frozen ECHO path's (needs human_residual)
     prior_blocks: int = 12  # temporal blocks of that path (as the shipped ECHO's simlpe_blocks)
-    prior_gate: bool = False  # with human_prior: learned weight on the path's change, per frame and token number
-    prior_input: bool = False  # with human_prior: the trunk also sees the path's forecast (its window's future)
 
     def __post_init__(self) -> None:
         if self.human_prior and not self.human_residual:
             raise ValueError("human_prior needs human_residual (the path's forecast lives in the xyz part)")
-        if (self.prior_gate or self.prior_input) and not self.human_prior:
-            raise ValueError("prior_gate and prior_input need human_prior")
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -168,9 +161,6 @@ class SharedForecaster(nn.Module):
             self.prior = SiMLPeCore(22, c.observe, c.horizon, c.prior_blocks).eval()
             for p in self.prior.parameters():
                 p.requires_grad_(False)
-            if c.prior_gate:
-                # Registered on the trunk so it is saved, resumed and loaded with the trunk's weights.
-                self.echo.prior_gate = nn.Parameter(torch.ones(c.horizon, self.token_dim))
 
     def train(self, mode: bool = True) -> "SharedForecaster":
         super().train(mode)
@@ -211,12 +201,6 @@ class SharedForecaster(nn.Module):
 
         with torch.no_grad():
             return self.human_tokens(residual_forecast(self.prior, poses[:, None])[:, 0])
-
-    def prior_reference(self, last: Tensor, prior: Tensor) -> Tensor:
-        """A human agent's last observed token (B, 1, F) and path tokens (B, H, F) → the tokens its
-        forecast is a change from: the path's (with ``prior_gate``: last + gate * (path - last))."""
-        gate = getattr(self.echo, "prior_gate", None)
-        return prior if gate is None else last + gate * (prior - last)
 
     # ------------------------------------------------------------------ tokens
     def human_tokens(self, poses: Tensor) -> Tensor:
@@ -280,45 +264,21 @@ class SharedForecaster(nn.Module):
         return self.space.decode_robot(robot, tokens[..., :lat].reshape(b * t, lat)).reshape(b, t, -1)
 
     # ------------------------------------------------------------------ forecast
-    def _pack(self, tokens: Tensor) -> Tensor:
-        return nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
-
     def forward_tokens(self, tokens: Tensor) -> Tensor:
         """(B, 2, To, token_dim) → (B, 2, H, token_dim) forecast tokens (the trunk's, residual to the
         last observed token; :meth:`forecast_tokens` adds the paths of ``human_prior``)."""
-        out = self.echo(self._pack(tokens), need_ind=False)["pred"]
+        packed = nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
+        out = self.echo(packed, need_ind=False)["pred"]
         return out.flatten(-2)[..., :self.token_dim]
-
-    def _trunk_on(self, tokens: Tensor, ref: Tensor) -> Tensor:
-        """ECHO's forward (as :class:`EchoModel` with this model's switches: no person frame, no
-        centring, no text, no DCT, one frame per token) with the future padded by ``ref``
-        (B, 2, H, F) and the decoder's change added to it, instead of the last observed token."""
-        e, c = self.echo, self.echo.config
-        b, p = tokens.shape[:2]
-        padded = self._pack(torch.cat([tokens, ref], dim=2))
-        h = (e.encoder(padded) + e.time_emb + e.person_emb[:p, None]).reshape(b * p, e.tokens, -1)
-        h = e.self_attn(h)
-        for block in e.temporal or ():
-            h = block(h)
-        h = h.reshape(b, p, e.tokens, -1)
-        h0, h1 = h[:, 0], h[:, 1]
-        for blk0, blk1 in zip(e.refine_0, e.refine_1):
-            h0 = blk0(h0, h1)
-            h1 = blk1(h1, h0)
-        out = e.decoder(e.out_norm(torch.stack([h0, h1], dim=1)[:, :, c.observe:]))
-        return out.flatten(-2)[..., :self.token_dim] + ref
 
     def forecast_tokens(self, tokens: Tensor, priors: tuple[Tensor | None, Tensor | None] = (None, None)
                         ) -> tuple[Tensor, Tensor]:
         """(B, 2, To, F) observed tokens and, per agent, its path's tokens (B, H, F) or None (a robot,
         or no ``human_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
-        (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the (gated) path's."""
+        (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the path's."""
         last = tokens[:, :, -1:]
         h = self.config.horizon
-        ref = torch.stack([last[:, i].expand(-1, h, -1) if priors[i] is None else self.prior_reference(last[:, i], priors[i])
-                           for i in (0, 1)], dim=1)
-        if self.config.prior_input and any(pr is not None for pr in priors):
-            return self._trunk_on(tokens, ref), ref
+        ref = torch.stack([last[:, i].expand(-1, h, -1) if priors[i] is None else priors[i] for i in (0, 1)], dim=1)
         return self.forward_tokens(tokens) + (ref - last), ref
 
     @staticmethod

@@ -298,10 +298,6 @@ def register(app: typer.Typer) -> None:
         human_prior: bool = typer.Option(False, "--human-prior/--no-human-prior",
                                          help="With --human-residual: a human's forecast corrects the frozen per-person "
                                               "path of the xyz ECHO (--prior-echo) instead of holding its last pose."),
-        prior_gate: bool = typer.Option(False, "--prior-gate/--no-prior-gate",
-                                        help="With --human-prior: learned weight on the path per future frame."),
-        prior_input: bool = typer.Option(False, "--prior-input/--no-prior-input",
-                                         help="With --human-prior: the trunk's window is padded with the path's forecast."),
         prior_echo: Optional[Path] = typer.Option(None, "--prior-echo",
                                                   help="xyz ECHO checkpoint whose path is the prior (default: shipped)."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
@@ -327,13 +323,12 @@ def register(app: typer.Typer) -> None:
         if human_prior and not human_residual:
             raise typer.BadParameter("--human-prior needs --human-residual (the path's forecast is xyz)",
                                      param_hint="--human-prior")
-        if (prior_gate or prior_input or prior_echo) and not human_prior:
-            raise typer.BadParameter("--prior-gate, --prior-input and --prior-echo need --human-prior",
-                                     param_hint="--prior-gate")
+        if prior_echo and not human_prior:
+            raise typer.BadParameter("--prior-echo needs --human-prior", param_hint="--prior-echo")
         torch.set_num_threads(threads)
         space, _, _ = ck.load(checkpoint)
         fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual,
-                                    human_prior=human_prior, prior_gate=prior_gate, prior_input=prior_input)
+                                    human_prior=human_prior)
         model = SharedForecaster(space, fcfg)
         if human_prior:
             model.load_prior(prior_echo)
@@ -352,8 +347,7 @@ def register(app: typer.Typer) -> None:
         summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
                    "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + (
-                   ["--human-prior"] if human_prior else []) + (["--prior-gate"] if prior_gate else []) + (
-                   ["--prior-input"] if prior_input else []) + (
+                   ["--human-prior"] if human_prior else []) + (
                    ["--prior-echo", str(prior_echo)] if prior_echo else []) + (
                    ["--augment", "--speed", str(speed)] if augment else []) + [
                    "--lr", str(lr), "--seed", str(seed),
