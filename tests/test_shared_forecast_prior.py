@@ -163,3 +163,25 @@ def test_cli_trains_a_self_contained_prior_checkpoint(tmp_path):
     shipped = fck.load(fck.DEFAULT_ECHO).state_dict
     for k, v in model.prior.state_dict().items():
         torch.testing.assert_close(v, shipped["simlpe." + k])
+
+
+def test_cli_seed_fixes_the_whole_run(tmp_path):
+    """Same --seed, same weights (initialisation included); another seed, other weights."""
+    from typer.testing import CliRunner
+
+    from echo_model.retarget import checkpoint as ck
+    from services.cli import app
+
+    space = ck.load(None)[0]
+    runner = CliRunner()
+
+    def train(seed: int, name: str) -> dict:
+        out = tmp_path / name
+        r = runner.invoke(app, ["hri", "train", "--out", str(out), "--data", "synthetic?n=2&seed=3&duration=2.5",
+                                "--steps", "3", "--batch", "4", "--d-model", "16", "--seed", str(seed)])
+        assert r.exit_code == 0, r.output
+        return st.load(out, space)[0].echo.state_dict()
+
+    a, b, c = train(0, "a.pt"), train(0, "b.pt"), train(1, "c.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], c[k]) for k in a)

@@ -329,6 +329,7 @@ def register(app: typer.Typer) -> None:
         space, _, _ = ck.load(checkpoint)
         fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual,
                                     human_prior=human_prior)
+        torch.manual_seed(seed)  # the trunk's initial weights too: --seed fixes the whole run
         model = SharedForecaster(space, fcfg)
         if human_prior:
             model.load_prior(prior_echo)
