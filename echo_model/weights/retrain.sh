@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Retrains the shipped simlpe_default.pt and echo_default.pt from a clean checkout, on CPU with one
+# Retrains the shipped simlpe_default.pt, echo_default.pt and shared_forecast_default.pt from a clean checkout, on CPU with one
 # thread per run (docs/model.md "Shipped weights" has the recipe, the timings and the tables).
 #
 #   bash echo_model/weights/retrain.sh [OUT_DIR]      # run from the repository root; needs ../shared
@@ -44,3 +44,8 @@ cp "$OUT/echo.pt" echo_model/weights/echo_default.pt
 cp "$OUT/simlpe.pt" echo_model/weights/simlpe_default.pt
 echo-hri eval --data 'sbu?split=val' --intent label --json "$OUT/val_label.json"
 echo-hri eval --data 'sbu?split=val' --intent none --json "$OUT/val_none.json"
+# 5. The shared-space forecaster (docs/robots.md): its human agents start from the path of the ECHO above
+#    (copied into the checkpoint); seed 0 of seeds 0-2, chosen on val by the rule in shared_forecast_default.json.
+echo-hri hri train --out "$OUT/shared.pt" --data 'sbu?split=train' --steps 3000 --batch 32 --d-model 64 --layers 1 \
+    --human-residual --human-prior --lr 0.001 --seed 0 --threads 1  # the path: the echo_default.pt copied above
+cp "$OUT/shared.pt" echo_model/weights/shared_forecast_default.pt
