@@ -222,3 +222,51 @@ def tiny_retarget_checkpoint(path: Path, robot: str = "tiago_dual", seed: int = 
     m.set_robot_limits(rm.name, rm.lower, rm.upper)
     table = {rm.name: {"joint_names": list(rm.joint_names), "lower": rm.lower.tolist(), "upper": rm.upper.tolist()}}
     return rck.save(Path(path), m.eval(), table, {"command": "tests.helpers.tiny_retarget_checkpoint"})
+
+
+TOY_ROBOT = "toy"  # a five-joint robot of the toy shared space below
+
+
+def toy_shared_space() -> Any:
+    """A small untrained shared space with one five-joint robot, limits ±1 (shared-forecaster tests)."""
+    import numpy as np
+    import torch
+
+    from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
+
+    torch.manual_seed(0)
+    m = SharedSpace(SharedSpaceConfig(latent_dim=6, hidden=16, layers=1, robots={TOY_ROBOT: 5}))
+    m.set_robot_limits(TOY_ROBOT, -np.ones(5, np.float32), np.ones(5, np.float32))
+    return m.eval()
+
+
+def two_people_facing(to: int, b: int = 2, wave: bool = False) -> Any:
+    """(B, 2, To, 22, 3): two people facing each other (left is +x, so each has a facing), random
+    limbs, drifting; ``wave`` adds a per-joint sine so the motion is not linear."""
+    import torch
+
+    g = torch.Generator().manual_seed(1)
+    x = 0.3 * torch.randn(b, 2, 1, 22, 3, generator=g).expand(-1, -1, to, -1, -1).clone()
+    x[..., 1] += torch.linspace(0, 1.6, 22)
+    x[..., 1, 0], x[..., 2, 0], x[..., 16, 0], x[..., 17, 0] = 0.15, -0.15, 0.2, -0.2
+    x[:, 1, ..., 0] *= -1
+    x[:, 1, ..., 2] += 1.5
+    t = torch.arange(to, dtype=torch.float32)[:, None, None]
+    out = x + 0.01 * t
+    if wave:
+        out = out + 0.05 * torch.sin(0.3 * t + torch.arange(22, dtype=torch.float32)[:, None])
+    return out
+
+
+class ToyWindows:
+    """The four fields of :class:`echo_model.data.windows.Windows` that shared training reads,
+    from (B, 2, 15 + H, 22, 3) poses: the first 15 frames observed, every joint valid."""
+
+    def __init__(self, poses: Any) -> None:
+        import numpy as np
+
+        self.obs, self.fut = poses[:, :, :15].numpy(), poses[:, :, 15:].numpy()
+        self.obs_valid, self.fut_valid = np.ones(self.obs.shape[:-1], bool), np.ones(self.fut.shape[:-1], bool)
+
+    def __len__(self) -> int:
+        return len(self.obs)

@@ -6,34 +6,21 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import TOY_ROBOT as ROBOT
+from helpers import ToyWindows
+from helpers import toy_shared_space as _space
+from helpers import two_people_facing
 from echo_model.forecast import checkpoint as fck
 from echo_model.forecast.simlpe import residual_forecast
 from echo_model.retarget import shared_train as st
-from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
+from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
 torch.set_num_threads(1)
-ROBOT = "toy"
-
-
-def _space() -> SharedSpace:
-    torch.manual_seed(0)
-    m = SharedSpace(SharedSpaceConfig(latent_dim=6, hidden=16, layers=1, robots={ROBOT: 5}))
-    m.set_robot_limits(ROBOT, -np.ones(5, np.float32), np.ones(5, np.float32))
-    return m.eval()
 
 
 def _obs(to: int, b: int = 2) -> torch.Tensor:
-    """(B, 2, To, 22, 3): two people facing each other, moving non-linearly (the path has work to do)."""
-    g = torch.Generator().manual_seed(1)
-    x = 0.3 * torch.randn(b, 2, 1, 22, 3, generator=g).expand(-1, -1, to, -1, -1).clone()
-    x[..., 1] += torch.linspace(0, 1.6, 22)
-    x[..., 1, 0], x[..., 2, 0], x[..., 16, 0], x[..., 17, 0] = 0.15, -0.15, 0.2, -0.2  # left is +x
-    x[:, 1, ..., 0] *= -1
-    x[:, 1, ..., 2] += 1.5
-    t = torch.arange(to, dtype=torch.float32)[:, None, None]
-    wave = 0.05 * torch.sin(0.3 * t + torch.arange(22, dtype=torch.float32)[:, None])
-    return x + 0.01 * t + wave
+    return two_people_facing(to, b, wave=True)  # the path has work to do
 
 
 def _model(prior: bool = True, space: SharedSpace | None = None) -> SharedForecaster:
@@ -90,15 +77,6 @@ def test_robot_agent_is_unchanged_by_the_prior():
     assert (h_on - h_off).abs().max() > 1e-3  # the human's forecast does change
 
 
-class _Windows:
-    def __init__(self, obs: torch.Tensor) -> None:
-        self.obs, self.fut = obs[:, :, :15].numpy(), obs[:, :, 15:].numpy()
-        self.obs_valid, self.fut_valid = np.ones(self.obs.shape[:-1], bool), np.ones(self.fut.shape[:-1], bool)
-
-    def __len__(self) -> int:
-        return len(self.obs)
-
-
 def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path):
     obs = _obs(60, b=4)
     m = _model()
@@ -112,7 +90,7 @@ def test_path_is_frozen_and_checkpoint_is_self_contained(tmp_path):
     assert all(p.grad is None for p in m.prior.parameters())
     assert m.echo.decoder.net[-1].weight.grad.abs().sum() > 0
     m.zero_grad(set_to_none=True)
-    summary = st.train_shared(m, _Windows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
+    summary = st.train_shared(m, ToyWindows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
     assert summary["steps_done"] == 3 and np.isfinite(summary["history"][-1]["pose_m"])
     for k, v in m.prior.state_dict().items():
         assert torch.equal(v, prior0[k]), k

@@ -5,30 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from helpers import TOY_ROBOT as ROBOT
+from helpers import ToyWindows
+from helpers import toy_shared_space as _space
+from helpers import two_people_facing as _obs
 from echo_model.retarget import shared_train as st
-from echo_model.retarget.model import SharedSpace, SharedSpaceConfig
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
 torch.set_num_threads(1)
-ROBOT = "toy"
-
-
-def _space() -> SharedSpace:
-    torch.manual_seed(0)
-    m = SharedSpace(SharedSpaceConfig(latent_dim=6, hidden=16, layers=1, robots={ROBOT: 5}))
-    m.set_robot_limits(ROBOT, -np.ones(5, np.float32), np.ones(5, np.float32))
-    return m.eval()
-
-
-def _obs(to: int, b: int = 2) -> torch.Tensor:
-    """(B, 2, To, 22, 3): two moving people facing each other, random limbs (a facing exists)."""
-    g = torch.Generator().manual_seed(1)
-    x = 0.3 * torch.randn(b, 2, 1, 22, 3, generator=g).expand(-1, -1, to, -1, -1).clone()
-    x[..., 1] += torch.linspace(0, 1.6, 22)
-    x[..., 1, 0], x[..., 2, 0], x[..., 16, 0], x[..., 17, 0] = 0.15, -0.15, 0.2, -0.2  # left is +x
-    x[:, 1, ..., 0] *= -1
-    x[:, 1, ..., 2] += 1.5
-    return x + 0.01 * torch.arange(to, dtype=torch.float32)[:, None, None]
 
 
 def _model(residual: bool) -> SharedForecaster:
@@ -63,21 +47,10 @@ def test_robot_agent_enters_only_through_its_robot_encoder():
     assert torch.isfinite(human).all() and torch.isfinite(joints).all()
 
 
-class _Windows:
-    """The four fields of :class:`echo_model.data.windows.Windows` that training reads."""
-
-    def __init__(self, obs: torch.Tensor) -> None:
-        self.obs, self.fut = obs[:, :, :15].numpy(), obs[:, :, 15:].numpy()
-        self.obs_valid, self.fut_valid = np.ones(self.obs.shape[:-1], bool), np.ones(self.fut.shape[:-1], bool)
-
-    def __len__(self) -> int:
-        return len(self.obs)
-
-
 def test_residual_checkpoint_round_trips(tmp_path):
     obs = _obs(60, b=4)
     m = _model(True)
-    summary = st.train_shared(m, _Windows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
+    summary = st.train_shared(m, ToyWindows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
     assert summary["steps_done"] == 3 and np.isfinite(summary["history"][-1]["pose_m"])
     path = st.save(tmp_path / "sf.pt", m, {"command": "test"})
     loaded, _ = st.load(path, m.space)
@@ -93,6 +66,6 @@ def test_augmented_training_runs_and_differs():
     runs = []
     for aug in (False, False, True):
         cfg = st.SharedTrainConfig(steps=3, batch=4, log_every=1, augment=aug, speed=0.2)
-        runs.append([row["pose_m"] for row in st.train_shared(_model(False), _Windows(obs), cfg)["history"]])
+        runs.append([row["pose_m"] for row in st.train_shared(_model(False), ToyWindows(obs), cfg)["history"]])
     assert all(np.isfinite(runs[2]))
     assert runs[0] == runs[1] and runs[0] != runs[2]
