@@ -96,6 +96,7 @@ class SharedRobotForecaster:
         self.observe = shared.config.observe
         self.state = RobotHistory(retargeter.joint_names)
         self.command = RobotHistory(retargeter.joint_names)
+        self._module = _robot_forecast_module(shared, robot)  # torch: the reference, and what is exported
         self.runtime = "torch"
         self._graph: Any = None
         if runtime == "onnxruntime":
@@ -108,13 +109,11 @@ class SharedRobotForecaster:
 
         from echo_model.onnx import Graph
 
-        t, j = self.observe, len(self.retargeter.joint_names)
-        module = _robot_forecast_module(self.shared, self.robot)
-        args = self._moving_input(t, j)
-        graph = Graph(module, tuple(torch.as_tensor(a) for a in args), ["human", "q", "root", "fwd"], ["future"],
+        args = self._moving_input(self.observe, len(self.retargeter.joint_names))
+        graph = Graph(self._module, tuple(torch.as_tensor(a) for a in args), ["human", "q", "root", "fwd"], ["future"],
                       {"human": 0, "q": 0, "root": 0, "fwd": 0, "future": 0}, fixed=(1,))
         with torch.inference_mode():
-            want = module(*(torch.as_tensor(a) for a in args)).numpy()
+            want = self._module(*(torch.as_tensor(a) for a in args)).numpy()
         err = float(np.abs(graph.run(dict(zip(("human", "q", "root", "fwd"), args)))[0] - want).max())
         if not err <= RUNTIME_TOLERANCE_RAD:
             log.warning("robot %s: onnxruntime shared forecast differs from torch by %.2e (> %.0e): keeping torch",
@@ -153,8 +152,7 @@ class SharedRobotForecaster:
         if self._graph is not None:
             return self._graph.run(dict(zip(("human", "q", "root", "fwd"), feeds)))[0][0]
         with torch.inference_mode():
-            return self.shared.forecast_with_robot(torch.as_tensor(feeds[0]), self.robot, *(torch.as_tensor(f) for f in
-                                                                                           feeds[1:]))[1][0].numpy()
+            return self._module(*(torch.as_tensor(f) for f in feeds))[0].numpy()
 
     @classmethod
     def load(cls, cfg: ForecastConfig, profile: Profile, fps: float) -> "SharedRobotForecaster":
@@ -165,13 +163,12 @@ class SharedRobotForecaster:
         if robot is None:
             raise ValueError(f"{profile.path}: robot: hri: shared needs a robot section")
         space = None if cfg.space_checkpoint in ("", "default") else cfg.space_checkpoint
-        retargeter = Retargeter.load(space, robot=robot.name, robot_path=robot.urdf,
-                                     runtime="onnxruntime" if cfg.device == "cpu" else "torch")
+        runtime = "onnxruntime" if cfg.device == "cpu" and cfg.runtime in ("auto", "onnxruntime") else "torch"
+        retargeter = Retargeter.load(space, robot=robot.name, robot_path=robot.urdf, runtime=runtime)
         shared, _ = shared_train.load(None if cfg.shared_checkpoint in ("", "default") else cfg.shared_checkpoint,
                                       retargeter.model)
         scene = profile.scene(robot.scene)
         human = next(p for p in scene.persons if p != robot.stands_in_for)
-        runtime = "onnxruntime" if cfg.device == "cpu" and cfg.runtime in ("auto", "onnxruntime") else "torch"
         out = cls(shared, retargeter, robot.name, robot.stands_in_for, human, fps, runtime=runtime)
         out.warm_up()
         log.info("hri: shared: robot forecast on %s", out.runtime)
