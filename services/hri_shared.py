@@ -9,7 +9,8 @@ The robot's past joint angles come, in this order, from its state stream (``Join
 command stream (``JointCommand``), or, before the robot reports anything, from the retargeted
 observed past of the person it stands in for (the ``hri eval`` setting). Where it stands (root,
 facing) is that person's observed place: the profile has no robot base pose.
-The robot's forecast runs in ONNX Runtime (one fixed-size graph of the robot's part of the
+The robot's forecast is clamped and polished toward what it stands for (the human decoder's
+reading of the same forecast), as the retargeter does. The robot's forecast runs in ONNX Runtime (one fixed-size graph of the robot's part of the
 model, checked against torch at load, :data:`RUNTIME_TOLERANCE_RAD`; torch with a warning if they
 disagree): eager torch spends ~9 ms a call on this small model, most of it per-op overhead.
 This module is zenoh-free; ``services.forecast`` wires it.
@@ -70,8 +71,9 @@ class RobotHistory:
 
 
 def _robot_forecast_module(shared: Any, robot: str) -> Any:
-    """The robot's part of ``shared.forecast_with_robot`` as a module of tensors, for export
-    (the human's forecast is not an output, so the export leaves out what only it needs)."""
+    """The robot's part of ``shared.forecast_with_robot`` (its joints and what they stand for) as
+    a module of tensors, for export (the human's forecast is not an output, so the export leaves
+    out what only it needs)."""
     import torch
 
     class RobotForecast(torch.nn.Module):
@@ -79,8 +81,9 @@ def _robot_forecast_module(shared: Any, robot: str) -> Any:
             super().__init__()
             self.shared = shared
 
-        def forward(self, human: torch.Tensor, q: torch.Tensor, root: torch.Tensor, fwd: torch.Tensor) -> torch.Tensor:
-            return self.shared.forecast_with_robot(human, robot, q, root, fwd)[1]
+        def forward(self, human: torch.Tensor, q: torch.Tensor, root: torch.Tensor,
+                    fwd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            return self.shared.forecast_with_robot(human, robot, q, root, fwd)[1:]
 
     return RobotForecast().eval()
 
@@ -110,11 +113,13 @@ class SharedRobotForecaster:
         from echo_model.onnx import Graph
 
         args = self._moving_input(self.observe, len(self.retargeter.joint_names))
-        graph = Graph(self._module, tuple(torch.as_tensor(a) for a in args), ["human", "q", "root", "fwd"], ["future"],
-                      {"human": 0, "q": 0, "root": 0, "fwd": 0, "future": 0}, fixed=(1,))
+        graph = Graph(self._module, tuple(torch.as_tensor(a) for a in args), ["human", "q", "root", "fwd"],
+                      ["future", "reading"], {"human": 0, "q": 0, "root": 0, "fwd": 0, "future": 0, "reading": 0},
+                      fixed=(1,))
         with torch.inference_mode():
-            want = self._module(*(torch.as_tensor(a) for a in args)).numpy()
-        err = float(np.abs(graph.run(dict(zip(("human", "q", "root", "fwd"), args)))[0] - want).max())
+            want = [t.numpy() for t in self._module(*(torch.as_tensor(a) for a in args))]
+        got = graph.run(dict(zip(("human", "q", "root", "fwd"), args)))
+        err = max(float(np.abs(g - w).max()) for g, w in zip(got, want))
         if not err <= RUNTIME_TOLERANCE_RAD:
             log.warning("robot %s: onnxruntime shared forecast differs from torch by %.2e (> %.0e): keeping torch",
                         self.robot, err, RUNTIME_TOLERANCE_RAD)
@@ -143,16 +148,19 @@ class SharedRobotForecaster:
             pose[:, J[f"{side}_shoulder"], 1] = 0.5
         return pose
 
-    def forecast(self, human: np.ndarray, q_past: np.ndarray, root: np.ndarray, fwd: np.ndarray) -> np.ndarray:
+    def forecast(self, human: np.ndarray, q_past: np.ndarray, root: np.ndarray,
+                 fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One scene: human (To, 22, 3), robot past (To, J), its root (To, 3) and forward (To, 2),
-        world → (H, J) joint angles (unclamped)."""
+        world → ((H, J) joint angles (unclamped), (H, 22, 3) world poses they stand for)."""
         import torch
 
         feeds = [np.ascontiguousarray(a[None], dtype=np.float32) for a in (human, q_past, root, fwd)]
         if self._graph is not None:
-            return self._graph.run(dict(zip(("human", "q", "root", "fwd"), feeds)))[0][0]
-        with torch.inference_mode():
-            return self._module(*(torch.as_tensor(f) for f in feeds))[0].numpy()
+            q, reading = self._graph.run(dict(zip(("human", "q", "root", "fwd"), feeds)))
+        else:
+            with torch.inference_mode():
+                q, reading = (t.numpy() for t in self._module(*(torch.as_tensor(f) for f in feeds)))
+        return q[0], reading[0]
 
     @classmethod
     def load(cls, cfg: ForecastConfig, profile: Profile, fps: float) -> "SharedRobotForecaster":
@@ -208,7 +216,7 @@ class SharedRobotForecaster:
         q_past, source = self.robot_past(place, times, now_ns)
         with torch.inference_mode():
             fwd = facing(torch.as_tensor(place, dtype=torch.float32))[0].numpy()
-        res = self.retargeter.clamp(self.forecast(human, q_past, place[:, 0], fwd))
+        res = self.retargeter.polish_toward(*self.forecast(human, q_past, place[:, 0], fwd))
         timings = dict(timings_ms)
         timings["hri"] = (time.perf_counter() - t0) * 1e3
         return build_target(self.robot, scene, self.person, self.retargeter.joint_names, self.fps, res.positions,

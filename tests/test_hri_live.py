@@ -154,8 +154,9 @@ def test_live_shared_forecast_runs_in_onnxruntime_and_matches_torch():
         obs = clip[:, start:start + hri.observe].astype(np.float32)
         q_past = hri.retargeter.retarget(obs[1]).positions
         fwd = facing(torch.as_tensor(obs[1]))[0].numpy()
-        got = hri.forecast(obs[0], q_past, obs[1][:, 0], fwd)
-        want = ref.forecast(obs[0], q_past, obs[1][:, 0], fwd)
-        assert got.shape == (45, len(hri.retargeter.joint_names))
+        got, got_reading = hri.forecast(obs[0], q_past, obs[1][:, 0], fwd)
+        want, want_reading = ref.forecast(obs[0], q_past, obs[1][:, 0], fwd)
+        assert got.shape == (45, len(hri.retargeter.joint_names)) and got_reading.shape == (45, 22, 3)
         assert np.abs(got - want).max() <= RUNTIME_TOLERANCE_RAD
+        assert np.abs(got_reading - want_reading).max() <= RUNTIME_TOLERANCE_RAD  # the polish target, in m
         assert np.abs(want - q_past[-1]).max() > 1e-3  # the forecast moves: the check is not on a constant

@@ -52,7 +52,7 @@ def test_untrained_prior_model_forecasts_exactly_the_shipped_path():
     with torch.no_grad():
         pred, _ = m.forecast_humans(obs)
         q = torch.rand(2, 15, 5) * 2 - 1
-        human, _ = m.forecast_with_robot(obs[:, 0], ROBOT, q, obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2))
+        human, _, _ = m.forecast_with_robot(obs[:, 0], ROBOT, q, obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2))
     path = _shipped_path(obs)
     np.testing.assert_allclose(pred.numpy(), path.numpy(), atol=1e-5)
     np.testing.assert_allclose(human.numpy(), path[:, 0].numpy(), atol=1e-5)
@@ -71,8 +71,8 @@ def test_robot_agent_is_unchanged_by_the_prior():
     q = torch.rand(2, 15, 5) * 2 - 1
     root, fwd = obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2)
     with torch.no_grad():
-        h_on, j_on = on.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
-        h_off, j_off = off.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
+        h_on, j_on, _ = on.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
+        h_off, j_off, _ = off.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
     np.testing.assert_array_equal(j_on.numpy(), j_off.numpy())
     assert (h_on - h_off).abs().max() > 1e-3  # the human's forecast does change
 

@@ -41,7 +41,7 @@ def test_robot_agent_enters_only_through_its_robot_encoder():
         tok = m.robot_tokens(ROBOT, q, root, fwd)
         z = m.space.encode_robot(ROBOT, q.reshape(15, 5)).reshape(1, 15, -1)
         np.testing.assert_allclose(tok[..., m.core_dim:].numpy(), m._decoded_local(z).flatten(-2).numpy(), atol=1e-6)
-        human, joints = m.forecast_with_robot(_obs(15)[:, 0], ROBOT, q.expand(2, -1, -1), root.expand(2, -1, -1),
+        human, joints, _ = m.forecast_with_robot(_obs(15)[:, 0], ROBOT, q.expand(2, -1, -1), root.expand(2, -1, -1),
                                               fwd.expand(2, -1, -1))
     assert human.shape == (2, m.config.horizon, 22, 3) and joints.shape == (2, m.config.horizon, 5)
     assert torch.isfinite(human).all() and torch.isfinite(joints).all()

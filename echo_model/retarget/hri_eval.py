@@ -6,7 +6,8 @@ future is the retargeted true future of person 1.
 
 * ``shared``: the shared-space ECHO (:mod:`echo_model.retarget.shared_forecast`): person 0 in
   through the human encoder, the robot's joint angles through its robot encoder; the robot's
-  future comes out of its robot decoder (clamped), person 0's out of the human decoder.
+  future comes out of its robot decoder, clamped and polished (the retargeter's last step) toward
+  the human decoder's reading of the same forecast; person 0's out of the human decoder.
 * ``forecast_then_retarget``: today's pipeline: the robot's past decoded into a pseudo-human
   (robot encoder → human decoder, placed where person 1 stood), ECHO (the shipped xyz model)
   forecasts both, person 1's forecast is retargeted.
@@ -55,11 +56,6 @@ def _jpe(pred0: np.ndarray, fut: np.ndarray, valid: np.ndarray, idx: list[int]) 
     return [round(float(e[k]), 2) for k in idx]
 
 
-def _clamp(rt: Retargeter, q: np.ndarray) -> np.ndarray:
-    lo, hi = rt._lower.cpu().numpy(), rt._upper.cpu().numpy()
-    return np.clip(q, lo, hi)
-
-
 def hri_windows(spec: str, horizons_s: list[float] | None, stride: int = 1):
     from echo_model.data.resample import resample
     from echo_model.data.spec import load
@@ -98,17 +94,20 @@ def evaluate_hri(retargeter: Retargeter, shared: SharedForecaster, spec: str, fo
         return {"joint_rmse_rad": _per_horizon(rmse, idx), "limb_direction_error_deg": _per_horizon(seg, idx)}
 
     # --- shared: the robot is an agent of the forecast
-    hum, qs, hum_both = [], [], []
+    hum, qs, reads, hum_both = [], [], [], []
     with torch.inference_mode():
         for s in range(0, n, batch):
             o = torch.as_tensor(obs[s:s + batch], dtype=torch.float32)
             root = o[:, 1, :, 0]  # pelvis
             fwd, _ = facing(o[:, 1])
-            hh, qq = shared.forecast_with_robot(o[:, 0], robot, torch.as_tensor(q_obs[s:s + batch]), root, fwd)
+            hh, qq, rr = shared.forecast_with_robot(o[:, 0], robot, torch.as_tensor(q_obs[s:s + batch]), root, fwd)
             hum.append(hh[:, :h].numpy())
             qs.append(qq[:, :h].numpy())
+            reads.append(rr[:, :h].numpy())
             hum_both.append(shared.forecast_humans(o)[0][:, 0, :h].numpy())
-    q_shared = _clamp(retargeter, np.concatenate(qs))
+    # clamped, then polished toward what the forecast joints stand for (the retargeter's own last step)
+    q_shared = retargeter.polish_toward(np.concatenate(qs).reshape(n * h, -1),
+                                        np.concatenate(reads).reshape(n * h, 22, 3)).positions.reshape(n, h, -1)
     results["shared"] = {**robot_metrics(q_shared), "human_jpe_mm": _jpe(np.concatenate(hum), fut, fut_valid, idx)}
     refs["shared_forecaster"] = {"human_jpe_mm": _jpe(np.concatenate(hum_both), fut, fut_valid, idx)}
 

@@ -285,7 +285,15 @@ class Retargeter:
         """As :meth:`retarget` for poses already in the body frame (derived joints are rebuilt
         from the measured ones first, :func:`canonical_joints`)."""
         local = canonical_joints(np.asarray(local, dtype=np.float32))
-        res = self._network(local)
+        return self._polish(self._network(local), local)
+
+    def polish_toward(self, q: np.ndarray, poses: np.ndarray) -> RetargetResult:
+        """(N, J) joint angles from a robot decoder (e.g. the shared forecast's) → clamped, then
+        polished toward the segment directions of (N, 22, 3) world poses: the poses they stand for."""
+        return self._polish(self.clamp(q), canonical_joints(to_body_frame(canonical_joints(poses))))
+
+    def _polish(self, res: RetargetResult, local: np.ndarray) -> RetargetResult:
+        """The polish of clamped network angles toward canonical body-frame poses (none without a polisher)."""
         if self._polisher is None or not len(local):
             return res
         q = self._polisher.polish(res.positions, human_segment_directions(local), self.polish_iters).positions

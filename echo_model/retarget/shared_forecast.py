@@ -66,10 +66,13 @@ class SharedForecastConfig(WindowConfig):
     human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
     human_prior: bool = False  # a human's forecast corrects the frozen ECHO path's (needs human_residual)
     prior_blocks: int = 12  # temporal blocks of that path (as the shipped ECHO's simlpe_blocks)
+    scene_prior: bool = False  # every agent's forecast corrects the frozen xyz ECHO's of the scene (needs human_residual)
 
     def __post_init__(self) -> None:
-        if self.human_prior and not self.human_residual:
-            raise ValueError("human_prior needs human_residual (the path's forecast lives in the xyz part)")
+        if (self.human_prior or self.scene_prior) and not self.human_residual:
+            raise ValueError("human_prior and scene_prior need human_residual (the prior's forecast lives in the xyz part)")
+        if self.human_prior and self.scene_prior:
+            raise ValueError("human_prior and scene_prior are two priors for the same agents: choose one")
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -154,6 +157,8 @@ class SharedForecaster(nn.Module):
                               TokenDecoder(self.token_dim, self.packed_joints, c.d_model))
         self.prior = None
         self.prior_source: dict = {}
+        self.scene: nn.Module | None = None  # scene_prior: the frozen xyz ECHO (load_scene_prior or a checkpoint)
+        self.scene_kind = "echo"
         if c.human_prior:
             from echo_model.forecast.simlpe import SiMLPeCore
 
@@ -167,6 +172,8 @@ class SharedForecaster(nn.Module):
         self.space.eval()  # frozen, always
         if self.prior is not None:
             self.prior.eval()
+        if self.scene is not None:
+            self.scene.eval()
         return self
 
     # ------------------------------------------------------------------ the frozen path (human_prior)
@@ -201,6 +208,60 @@ class SharedForecaster(nn.Module):
 
         with torch.no_grad():
             return self.human_tokens(residual_forecast(self.prior, poses[:, None])[:, 0])
+
+    # ------------------------------------------------------------------ the frozen scene forecast (scene_prior)
+    def load_scene_prior(self, checkpoint=None) -> dict:
+        """Make an xyz ECHO checkpoint (default: the shipped ``echo_default.pt``) the frozen scene
+        prior. Returns where it came from (path, sha256)."""
+        import hashlib
+        from pathlib import Path
+
+        from echo_model.forecast import checkpoint as ckpt_io
+
+        if not self.config.scene_prior:
+            raise ValueError("load_scene_prior: this model has no scene_prior")
+        path = ckpt_io.DEFAULT_ECHO if checkpoint in (None, "", "default") else Path(checkpoint)
+        ck = ckpt_io.load(path)
+        cfg = ck.config
+        want = (22, self.config.observe, self.config.horizon)
+        if ck.kind != "echo" or (cfg.num_joints, cfg.observe, cfg.horizon) != want:
+            raise ckpt_io.CheckpointError(f"checkpoint {path}: not an xyz ECHO of (joints, observe, horizon) {want}")
+        self.set_scene_prior("echo", cfg.to_dict(), ck.state_dict)
+        self.prior_source = {"checkpoint": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+                             "code_version": ck.code_version}
+        return self.prior_source
+
+    def set_scene_prior(self, kind: str, config: dict, state_dict: dict) -> None:
+        """Install the frozen scene prior from its kind, config and weights (a checkpoint's copy)."""
+        from echo_model.forecast import checkpoint as ckpt_io
+
+        scene = ckpt_io.build_model(kind, ckpt_io.make_config(kind, config))
+        scene.load_state_dict(state_dict)
+        for p in scene.parameters():
+            p.requires_grad_(False)
+        self.scene = scene.eval()
+        self.scene_kind = kind
+
+    def scene_prior_tokens(self, world: Tensor, origin: Tensor, rot: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, 2, To, 22, 3) world poses of both agents (a robot as :meth:`pseudo_human`) → per agent
+        (B, H, token_dim) tokens, in the scene frame, of the frozen ECHO's forecast (no intent)."""
+        from echo_model.forecast.text import TEXT_DIM
+
+        if self.scene is None:
+            raise ValueError("scene_prior: no scene prior loaded (load_scene_prior, or a checkpoint with one)")
+        b = world.shape[0]
+        with torch.no_grad():
+            pred = self.scene(world, world.new_zeros(b, TEXT_DIM), torch.zeros(b, dtype=torch.bool, device=world.device),
+                              need_ind=False)["pred"]
+            x = to_frame(pred, origin, rot)
+            return self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])
+
+    def pseudo_human(self, tokens: Tensor) -> Tensor:
+        """(B, T, token_dim) tokens → (B, T, 22, 3) poses in the tokens' frame: the frozen human
+        decoder's reading of the latent stood where the token stands (how ECHO sees a robot)."""
+        lat = self.space.config.latent_dim
+        rot = rotation_from_forward(tokens[..., lat + 3:lat + 5])
+        return torch.einsum("btji,btkj->btki", rot, self._decoded_local(tokens[..., :lat])) + tokens[..., None, lat:lat + 3]
 
     # ------------------------------------------------------------------ tokens
     def human_tokens(self, poses: Tensor) -> Tensor:
@@ -286,26 +347,44 @@ class SharedForecaster(nn.Module):
         """Frame of the human (person 0) at its last observed pose: (origin (B, 3), rotation (B, 3, 3))."""
         return person_frame(human_obs[:, None])
 
+    def priors_of(self, tok: Tensor, world: Tensor, origin: Tensor, rot: Tensor,
+                  robot_agent: bool = False) -> tuple[Tensor | None, Tensor | None]:
+        """Per agent, the prior's forecast tokens (B, H, F) or None: ``tok`` (B, 2, To, F) the
+        observed tokens, ``world`` (B, 2, To, 22, 3) the observed poses; agent 1 a robot (or shown as
+        one) when ``robot_agent``: the path has nothing for it, the scene prior sees its pseudo-human."""
+        if self.config.scene_prior:
+            if robot_agent:
+                pseudo = from_frame(self.pseudo_human(tok[:, 1]), origin, rot)
+                world = torch.stack([world[:, 0], pseudo], dim=1)
+            return self.scene_prior_tokens(world, origin, rot)
+        if self.prior is None:
+            return None, None
+        x = to_frame(world, origin, rot)
+        return self.prior_tokens(x[:, 0]), None if robot_agent else self.prior_tokens(x[:, 1])
+
     def forecast_humans(self, obs: Tensor) -> Tensor:
         """Two humans (B, 2, To, 22, 3) world → (B, 2, H, 22, 3) world (the training task)."""
         origin, rot = self.scene_frame(obs[:, 0])
         x = to_frame(obs, origin, rot)
         tok = torch.stack([self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])], dim=1)
-        priors = (None, None) if self.prior is None else (self.prior_tokens(x[:, 0]), self.prior_tokens(x[:, 1]))
-        pred, ref = self.forecast_tokens(tok, priors)
+        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, obs, origin, rot))
         poses = torch.stack([self.human_pose(pred[:, i], ref[:, i]) for i in (0, 1)], dim=1)
         return from_frame(poses, origin, rot), pred
 
     def forecast_with_robot(self, human_obs: Tensor, robot: str, robot_q: Tensor, robot_root: Tensor,
-                            robot_forward: Tensor) -> tuple[Tensor, Tensor]:
+                            robot_forward: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Human (B, To, 22, 3) world + robot past joints (B, To, J) with its root (B, To, 3) and
-        forward (B, To, 2), world → (human forecast (B, H, 22, 3) world, robot joints (B, H, J) unclamped)."""
+        forward (B, To, 2), world → (human forecast (B, H, 22, 3) world, robot joints (B, H, J)
+        unclamped, the robot's forecast as the human decoder reads it (B, H, 22, 3) world: what its
+        joints stand for, the target of the retargeter's polish)."""
         origin, rot = self.scene_frame(human_obs)
         x = to_frame(human_obs, origin, rot)
         root = to_frame(robot_root, origin, rot)
         f3 = torch.stack([robot_forward[..., 0], torch.zeros_like(robot_forward[..., 0]), robot_forward[..., 1]], -1)
         f3 = torch.einsum("bij,btj->bti", rot, f3)
         tok = torch.stack([self.human_tokens(x), self.robot_tokens(robot, robot_q, root, f3[..., [0, 2]])], dim=1)
-        # a path for the human only: the robot has no xyz past, its future is its trunk token
-        pred, ref = self.forecast_tokens(tok, (None if self.prior is None else self.prior_tokens(x), None))
-        return from_frame(self.human_pose(pred[:, 0], ref[:, 0]), origin, rot), self.robot_joints(robot, pred[:, 1])
+        world = torch.stack([human_obs, human_obs], dim=1)  # agent 1's poses: its pseudo-human (priors_of)
+        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, world, origin, rot, robot_agent=True))
+        human = from_frame(self.human_pose(pred[:, 0], ref[:, 0]), origin, rot)
+        reading = from_frame(self.human_pose(pred[:, 1], ref[:, 1]), origin, rot)
+        return human, self.robot_joints(robot, pred[:, 1]), reading

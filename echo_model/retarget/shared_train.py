@@ -76,11 +76,13 @@ class TokenWindows:
     fut: torch.Tensor  # (N, 2, H, F)
     fut_pose: torch.Tensor  # (N, 2, H, 22, 3) scene frame
     fut_valid: torch.Tensor  # (N, 2, H, 22)
-    prior: torch.Tensor | None = None  # (N, 2, H, F) tokens of the frozen path's forecast (human_prior)
+    prior: torch.Tensor | None = None  # (N, 2, H, F) tokens of the prior's forecast (human_prior, scene_prior)
+    prior_robot_like: torch.Tensor | None = None  # scene_prior: the same with person 1 seen as a robot would be
 
     def take(self, idx: torch.Tensor) -> "TokenWindows":
-        return TokenWindows(self.obs[idx], self.fut[idx], self.fut_pose[idx], self.fut_valid[idx],
-                            None if self.prior is None else self.prior[idx])
+        pick = lambda t: None if t is None else t[idx]  # noqa: E731
+        return TokenWindows(self.obs[idx], self.fut[idx], self.fut_pose[idx], self.fut_valid[idx], pick(self.prior),
+                            pick(self.prior_robot_like))
 
 
 @torch.no_grad()
@@ -94,9 +96,12 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
         origin, rot = model.scene_frame(o[:, 0])
         xo, xf = to_frame(o, origin, rot), to_frame(f, origin, rot)
         tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
-        part = (tok(xo), tok(xf), xf)
-        if model.prior is not None:
-            part += (torch.stack([model.prior_tokens(xo[:, 0]), model.prior_tokens(xo[:, 1])], 1),)
+        tok_o = tok(xo)
+        part = (tok_o, tok(xf), xf)
+        if model.prior is not None or model.config.scene_prior:
+            part += (torch.stack(model.priors_of(tok_o, o, origin, rot), 1),)
+        if model.config.scene_prior:
+            part += (torch.stack(model.priors_of(tok_o, o, origin, rot, robot_agent=True), 1),)
         parts.append(part)
     cat = [torch.cat(x) for x in zip(*parts)]
     return TokenWindows(*cat[:3], fut_valid, *cat[3:])
@@ -172,8 +177,9 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         if robot_like:
             with torch.no_grad():
                 obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
-        terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight, tw.prior,
-                           (True, not robot_like))
+        prior = tw.prior_robot_like if robot_like and model.config.scene_prior else tw.prior
+        terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight, prior,
+                           (True, model.config.scene_prior or not robot_like))
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -207,6 +213,10 @@ def save(path: str | Path, model: SharedForecaster, meta: dict) -> Path:
                 "state_dict": model.echo.state_dict(),
                 **({"prior_state_dict": model.prior.state_dict(), "prior_source": model.prior_source}
                    if model.prior is not None else {}),
+                **({"scene_prior": {"kind": model.scene_kind, "config": model.scene.config.to_dict(),
+                                    "state_dict": {k: v.half() if v.is_floating_point() else v
+                                                   for k, v in model.scene.state_dict().items()}},
+                    "prior_source": model.prior_source} if model.scene is not None else {}),
                 "meta": meta}, path)
     return path
 
@@ -243,5 +253,15 @@ def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster,
             model.prior.load_state_dict(blob["prior_state_dict"])
         except RuntimeError as exc:
             raise CheckpointError(f"shared forecast checkpoint {path}: prior weights do not fit ({exc})") from exc
+        model.prior_source = dict(blob.get("prior_source", {}))
+    if model.config.scene_prior:  # the frozen xyz ECHO travels with the checkpoint (fp16, as it ships)
+        scene = blob.get("scene_prior")
+        if not isinstance(scene, dict):
+            raise CheckpointError(f"shared forecast checkpoint {path}: scene_prior but no scene_prior weights")
+        try:
+            model.set_scene_prior(scene["kind"], scene["config"], {k: v.float() if v.is_floating_point() else v
+                                                                    for k, v in scene["state_dict"].items()})
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"shared forecast checkpoint {path}: scene prior does not load ({exc})") from exc
         model.prior_source = dict(blob.get("prior_source", {}))
     return model.eval(), blob.get("meta", {})
