@@ -32,6 +32,7 @@ import torch
 from echo_model.forecast.model import to_frame
 from echo_model.forecast.train import augment
 from echo_model.retarget.model import SharedSpace
+from echo_model.retarget.semantics import human_segment_directions
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
 log = logging.getLogger("echo_model.retarget.shared_train")
@@ -47,6 +48,7 @@ class SharedTrainConfig:
     lr_final: float = 3e-5
     seed: int = 0
     token_weight: float = 1.0
+    direction_weight: float = 0.0  # mean (1 - cos) of the decoded poses' segment directions (what hri eval scores)
     robot_like_p: float = 0.5  # human_residual only: person 1 seen as a robot would be
     augment: bool = False  # ECHO's augmentation per batch (echo_model.forecast.train.augment): mirror, swap, speed
     speed: float = 0.0  # with augment: half of the windows played at a speed in [1 - speed, 1 + speed]
@@ -109,9 +111,11 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
 
 def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
                fut_valid: torch.Tensor, frames: torch.Tensor, token_weight: float, prior: torch.Tensor | None = None,
-               prior_agents: tuple[bool, bool] = (True, True)) -> dict[str, torch.Tensor]:
-    """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``.
-    ``prior`` (B, 2, H, F): the frozen path's tokens (human_prior), used for the ``prior_agents``."""
+               prior_agents: tuple[bool, bool] = (True, True), direction_weight: float = 0.0) -> dict[str, torch.Tensor]:
+    """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``,
+    and with ``direction_weight`` a segment-direction term there (upper arms, forearms, torso, head:
+    the directions ``hri eval`` scores a robot on, which a position loss weighs little).
+    ``prior`` (B, 2, H, F): the prior's tokens (human_prior, scene_prior), used for the ``prior_agents``."""
     priors = (None, None) if prior is None else tuple(prior[:, i] if prior_agents[i] else None for i in (0, 1))
     pred, ref = model.forecast_tokens(obs_tok, priors)  # (B, 2, H, F) each
     fm = fut_valid.any(dim=-1).float()[..., None]  # frames with any real joint (not padding)
@@ -124,7 +128,13 @@ def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Te
     err = (poses - fut_pose[:, :, frames]).norm(dim=-1)
     m = fut_valid[:, :, frames].float()
     pose = (err * m).sum() / m.sum().clamp_min(1.0)
-    return {"pose_m": pose, "token": tok, "total": pose + token_weight * tok}
+    terms = {"pose_m": pose, "token": tok, "total": pose + token_weight * tok}
+    if direction_weight:
+        cos = (human_segment_directions(poses) * human_segment_directions(fut_pose[:, :, frames])).sum(-1)
+        whole = (m.min(dim=-1).values > 0).float()  # frames whose joints are all real
+        terms["direction"] = ((1.0 - cos).mean(-1) * whole).sum() / whole.sum().clamp_min(1.0)
+        terms["total"] = terms["total"] + direction_weight * terms["direction"]
+    return terms
 
 
 def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resume: dict | None = None,
@@ -179,7 +189,7 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
                 obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
         prior = tw.prior_robot_like if robot_like and model.config.scene_prior else tw.prior
         terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight, prior,
-                           (True, model.config.scene_prior or not robot_like))
+                           (True, model.config.scene_prior or not robot_like), cfg.direction_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)

@@ -4,6 +4,14 @@ Each step: a batch of human poses (body frame, random left/right mirror) and, pe
 fresh batch of joint vectors drawn uniformly inside the limits and passed through FK. Segment
 directions (arms, torso, head) from both sides feed the semantic triplet term; the other terms
 are per body. Resumable: :func:`train` hands out and takes back its full state.
+
+Polish distillation (``TrainConfig.distill_polish``, fine-tuning a trained space): the
+retargeter's Levenberg–Marquardt polish moves the network's output off the robot decoder's
+manifold, so the robot encoder → decoder round trip of the poses the robot is actually commanded
+to (``joint_mse_rad2``) gets worse (docs/robots.md "Polish"). :func:`polish_targets` precomputes,
+once, the starting model's polished outputs on the training poses; two terms then pull the
+robot side onto them: ``distill`` (human encoder → robot decoder lands on the polished pose) and
+``distill_cycle`` (robot encoder → robot decoder reproduces it).
 """
 
 from __future__ import annotations
@@ -35,6 +43,8 @@ class LossWeights:
     cycle: float = 1.0
     direction: float = 5.0  # extension beyond ImitationNet; 0 switches it off
     limit: float = 1.0
+    distill: float = 100.0  # with TrainConfig.distill_polish: human z -> robot decoder vs the polished target
+    distill_cycle: float = 100.0  # with TrainConfig.distill_polish: polished target -> robot enc -> dec
 
 
 @dataclass
@@ -55,6 +65,9 @@ class TrainConfig:
     log_every: int = 100
     time_limit_s: float | None = None  # stop early (and say so) past this wall time
     checkpoint_every_s: float = 120.0  # how often ``on_checkpoint`` gets a resumable state
+    # > 0: distil the polish (module docstring): targets are the starting model's retargeter
+    # outputs with this many Levenberg–Marquardt steps, on every training pose and its mirror.
+    distill_polish: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -80,11 +93,32 @@ def build_model(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainCon
     return model
 
 
+def polish_targets(model: SharedSpace, robots: list[RobotModel], human_local: np.ndarray,
+                   iters: int) -> dict[str, np.ndarray]:
+    """Per robot, (N, J) float32: what the retargeter of ``model`` outputs for each body-frame pose
+    (human encoder → robot decoder → clamp → ``iters`` polish steps), the distillation targets.
+
+    The polish moves only the joints that turn a scored segment; the others keep the network's
+    (clamped) values, so their target anchors them where they are.
+    """
+    from echo_model.retarget.retargeter import Retargeter
+
+    if iters < 1:
+        raise ValueError(f"polish_targets: need >= 1 polish step, got {iters}")
+    was_training = model.training
+    out = {r.name: Retargeter(model, r, polish=iters).retarget_local(human_local).positions for r in robots}
+    model.train(was_training)
+    return out
+
+
 def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tensor, rng: np.random.Generator,
-               gen: torch.Generator, cfg: TrainConfig, feats: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+               gen: torch.Generator, cfg: TrainConfig, feats: torch.Tensor | None = None,
+               targets: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
     """All loss terms for one batch of body-frame humans (B, 22, 3); robots sampled inside.
 
     ``feats``: the humans' encoder features if already computed (training precomputes them).
+    ``targets``: per robot, (B, J) polished joint angles for these humans (:func:`polish_targets`);
+    adds the ``distill`` and ``distill_cycle`` terms (normalised-joint MSE).
     """
     b = humans.shape[0]
     h_dirs = human_segment_directions(humans)
@@ -95,7 +129,7 @@ def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tenso
     terms = {"human_rec": L.reconstruction_loss((f_rec - model.human_mean) / model.human_std,
                                                 (feats - model.human_mean) / model.human_std)}
     pool_z, pool_d, pool_dom = [z_h], [h_dirs], [torch.zeros(b, dtype=torch.long)]
-    rrec = cyc = dirl = lim = humans.new_zeros(())
+    rrec = cyc = dirl = lim = dist = dcyc = humans.new_zeros(())
     for k, r in enumerate(robots, start=1):
         q = torch.as_tensor(r.sample(b, rng), dtype=torch.float32)
         with torch.no_grad():
@@ -112,11 +146,17 @@ def loss_terms(model: SharedSpace, robots: list[RobotModel], humans: torch.Tenso
         if cfg.weights.direction > 0:
             q_safe = model.denormalize_q(r.name, qn_h.clamp(-1.0, 1.0))
             dirl = dirl + L.direction_loss(robot_segment_directions(r, q_safe), h_dirs)
+        if targets is not None:
+            tn = model.normalize_q(r.name, targets[r.name])
+            dist = dist + L.reconstruction_loss(qn_h, tn)
+            dcyc = dcyc + L.reconstruction_loss(model.decode_robot_normalized(r.name, model.encode_robot(r.name, targets[r.name])), tn)
         pool_z.append(z_r)
         pool_d.append(r_dirs)
         pool_dom.append(torch.full((b,), k, dtype=torch.long))
     n = len(robots)
     terms.update(robot_rec=rrec / n, cycle=cyc / n, direction=dirl / n, limit=lim / n)
+    if targets is not None:
+        terms.update(distill=dist / n, distill_cycle=dcyc / n)
     terms["triplet"] = L.triplet_loss(torch.cat(pool_z), torch.cat(pool_d), torch.cat(pool_dom), gen,
                                       cfg.negatives, cfg.min_gap, cfg.margin_scale)
     return terms
@@ -138,6 +178,9 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
     ``resume``: a state given earlier to ``on_checkpoint`` (model, optimiser, step, seconds,
     history); training continues from its step, the LR schedule from its elapsed time.
     ``on_checkpoint`` gets such a state every ``cfg.checkpoint_every_s`` and at the end.
+
+    ``cfg.distill_polish``: needs ``model`` (the trained space to fine-tune); the targets are
+    computed from it as given, before ``resume`` is loaded, so a resumed run distils the same ones.
     """
     if len(human_local) < 2:
         raise ValueError(f"need at least 2 human poses to train, got {len(human_local)}")
@@ -148,7 +191,18 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
     gen = torch.Generator().manual_seed(cfg.seed)
     if only_robots and model is None:
         raise ValueError("only_robots needs the trained shared space to add the robots to")
+    if cfg.distill_polish and model is None:
+        raise ValueError("distill_polish needs the trained shared space whose polished outputs are the targets")
     model = model or build_model(robots, human_local, cfg)
+    humans_all = torch.as_tensor(human_local, dtype=torch.float32)
+    mirrored_all = mirror_body(humans_all)
+    targets_all = None
+    if cfg.distill_polish:
+        t_start = time.perf_counter()
+        both = np.concatenate([humans_all.numpy(), mirrored_all.numpy()])
+        targets_all = {k: torch.as_tensor(v) for k, v in polish_targets(model, robots, both, cfg.distill_polish).items()}
+        log.info("distillation targets: %d poses x %d robots, %d polish steps, %.1f s", len(both), len(robots),
+                 cfg.distill_polish, time.perf_counter() - t_start)
     if only_robots:
         for p in model.parameters():
             p.requires_grad_(False)
@@ -166,8 +220,6 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
         log.info("resuming at step %d (%.0f s trained)", first, prior_s)
     model.train()
     decay = math.log(cfg.lr_final / cfg.lr)
-    humans_all = torch.as_tensor(human_local, dtype=torch.float32)
-    mirrored_all = mirror_body(humans_all)
     with torch.no_grad():
         feats_all, feats_mirror = model.human_features(humans_all), model.human_features(mirrored_all)
     t0 = time.perf_counter()
@@ -192,7 +244,11 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
         flip = torch.as_tensor(rng.random(cfg.batch) < 0.5)
         h = torch.where(flip[:, None, None], mirrored_all[idx], humans_all[idx])
         f = torch.where(flip[:, None], feats_mirror[idx], feats_all[idx])
-        terms = loss_terms(model, robots, h, rng, gen, cfg, f)
+        tgt = None
+        if targets_all is not None:
+            tidx = idx + flip.long() * len(humans_all)  # the mirrored poses' targets follow the originals'
+            tgt = {k: v[tidx] for k, v in targets_all.items()}
+        terms = loss_terms(model, robots, h, rng, gen, cfg, f, tgt)
         loss = total_loss(terms, cfg.weights)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -209,6 +265,8 @@ def train(robots: list[RobotModel], human_local: np.ndarray, cfg: TrainConfig,
             log.info("step %d %.0fs total %.4f tri %.4f rrec %.4f hrec %.4f cyc %.4f dir %.4f lim %.5f", step,
                      row["seconds"], row["total"], row["triplet"], row["robot_rec"], row["human_rec"], row["cycle"],
                      row["direction"], row["limit"])
+            if "distill" in row:
+                log.info("step %d distill %.5f distill_cycle %.5f", step, row["distill"], row["distill_cycle"])
         if on_checkpoint is not None and time.perf_counter() - last_ckpt > cfg.checkpoint_every_s:
             on_checkpoint(state())
             last_ckpt = time.perf_counter()

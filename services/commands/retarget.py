@@ -77,6 +77,13 @@ def register(app: typer.Typer) -> None:
         init: Optional[Path] = typer.Option(None, "--init", help="Start from this shared-space checkpoint's weights (new optimiser)."),
         only_robots: bool = typer.Option(False, "--only-robots", help="With --init: train only the robots' encoders/decoders (the human side, hence a shared-space ECHO trained on it, stays valid)."),
         cycle_weight: float = typer.Option(1.0, "--cycle-weight", help="Latent cycle term (keeps robot -> z -> robot exact on retargeted poses)."),
+        distill_polish: int = typer.Option(0, "--distill-polish", min=0, help=(
+            "With --init --only-robots: distil the polish into the robot side. Targets are the --init retargeter's outputs "
+            "with this many polish steps on every training pose; the robot decoder learns to land on them from the human "
+            "latent and the robot encoder -> decoder to reproduce them, so the polished poses the robot is commanded to "
+            "survive the round trip (joint_mse_rad2) and the polish has less left to do. 0 = off.")),
+        distill_weight: float = typer.Option(100.0, "--distill-weight", help="With --distill-polish: human z -> robot decoder vs the target (normalised-joint MSE)."),
+        distill_cycle_weight: float = typer.Option(100.0, "--distill-cycle-weight", help="With --distill-polish: target -> robot encoder -> decoder vs the target."),
         eval_data: str = typer.Option(DEFAULT_TRAIN_EVAL_DATA, "--eval-data", help="Held-out human data to evaluate on after training ('' skips)."),
         ik_poses: Optional[int] = typer.Option(None, "--ik-poses", min=0, help="IK reference poses in that evaluation (default all, 0 skips)."),
         threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (shared machines: 1)."),
@@ -103,9 +110,14 @@ def register(app: typer.Typer) -> None:
         models = [get_robot(n, robot_path) for n in names]
         humans = human_poses(data)
         cfg = TrainConfig(steps=steps, batch=batch, seed=seed, lr=lr, time_limit_s=time_limit, latent_dim=latent_dim,
-                          human_input=human_input, weights=LossWeights(direction=direction_weight, cycle=cycle_weight))
+                          human_input=human_input, distill_polish=distill_polish,
+                          weights=LossWeights(direction=direction_weight, cycle=cycle_weight, distill=distill_weight,
+                                              distill_cycle=distill_cycle_weight))
         if only_robots and init is None:
             raise typer.BadParameter("--only-robots needs --init (the shared space whose human side stays)", param_hint="--only-robots")
+        if distill_polish and not (init is not None and only_robots):
+            raise typer.BadParameter("--distill-polish needs --init (whose polished outputs are the targets) and --only-robots "
+                                     "(the human side, hence a shared-space ECHO trained on it, stays)", param_hint="--distill-polish")
         start = None
         if init is not None:
             start, _, _ = ck.load(init)
@@ -123,6 +135,9 @@ def register(app: typer.Typer) -> None:
                    "--threads", str(threads)]
         if init is not None:
             command += ["--init", str(init)] + (["--only-robots"] if only_robots else [])
+        if distill_polish:
+            command += ["--distill-polish", str(distill_polish), "--distill-weight", str(distill_weight),
+                        "--distill-cycle-weight", str(distill_cycle_weight)]
         if resume:
             command += ["--resume"]
         if time_limit is not None:
@@ -137,7 +152,8 @@ def register(app: typer.Typer) -> None:
             if not partial.is_file():
                 raise typer.BadParameter(f"{partial}: no such file to resume from", param_hint="--resume")
             state = torch.load(partial, map_location="cpu", weights_only=True)
-            if state.get("train_config", {}).get("latent_dim") != latent_dim or state["train_config"].get("human_input") != human_input:
+            if (state.get("train_config", {}).get("latent_dim") != latent_dim or state["train_config"].get("human_input") != human_input
+                    or state["train_config"].get("distill_polish", 0) != distill_polish):
                 raise typer.BadParameter(f"{partial} was trained with {state.get('train_config')}; pass the same options",
                                          param_hint="--resume")
 
@@ -304,6 +320,8 @@ def register(app: typer.Typer) -> None:
         prior_echo: Optional[Path] = typer.Option(None, "--prior-echo",
                                                   help="xyz ECHO checkpoint of the prior (default: shipped)."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak learning rate (AdamW)."),
+        direction_weight: float = typer.Option(0.0, "--direction-weight", min=0.0,
+                                               help="Weight of the segment-direction term (what hri eval scores)."),
         augment: bool = typer.Option(False, "--augment/--no-augment",
                                      help="ECHO's augmentation per batch: mirror, person swap (and --speed)."),
         speed: float = typer.Option(0.0, "--speed", min=0.0, max=0.5, help="With --augment: speed ±this (half the windows)."),
@@ -342,7 +360,7 @@ def register(app: typer.Typer) -> None:
             model.load_scene_prior(prior_echo)
         w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
         cfg = st.SharedTrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, time_limit_s=time_limit, augment=augment,
-                                   speed=speed)
+                                   speed=speed, direction_weight=direction_weight)
         partial = out.with_suffix(".partial.pt")
         state = torch.load(partial, map_location="cpu", weights_only=True) if resume and partial.is_file() else None
         if resume and state is None:
@@ -358,7 +376,8 @@ def register(app: typer.Typer) -> None:
                    ["--human-prior"] if human_prior else []) + (["--scene-prior"] if scene_prior else []) + (
                    ["--prior-echo", str(prior_echo)] if prior_echo else []) + (
                    ["--augment", "--speed", str(speed)] if augment else []) + [
-                   "--lr", str(lr), "--seed", str(seed),
+                   "--lr", str(lr)] + (["--direction-weight", str(direction_weight)] if direction_weight else []) + [
+                   "--seed", str(seed),
                    "--threads", str(threads)] + (["--time-limit", str(time_limit)] if time_limit else []) + (
                    ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
         meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),

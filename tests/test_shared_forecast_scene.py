@@ -1,0 +1,117 @@
+"""Shared-space ECHO with ``scene_prior``: every agent's forecast corrects the frozen xyz ECHO's
+forecast of the scene, a robot seen by that ECHO as its pseudo-human."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from helpers import TOY_ROBOT as ROBOT
+from helpers import ToyWindows
+from helpers import toy_shared_space as _space
+from helpers import two_people_facing
+from echo_model.forecast import checkpoint as fck
+from echo_model.forecast.model import to_frame
+from echo_model.retarget import shared_train as st
+from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
+
+torch.set_num_threads(1)
+
+
+def _model() -> SharedForecaster:
+    torch.manual_seed(0)
+    m = SharedForecaster(_space(), SharedForecastConfig(
+        d_model=16, n_heads=2, n_self_layers=1, n_refine=1, dropout=0.0, human_residual=True, scene_prior=True))
+    m.load_scene_prior()  # the shipped xyz ECHO
+    return m.eval()
+
+
+def _shipped(world: torch.Tensor) -> torch.Tensor:
+    """The shipped xyz ECHO's forecast of a scene (no intent), built apart from the model under test."""
+    echo = fck.load(fck.DEFAULT_ECHO).build()
+    with torch.no_grad():
+        return echo(world, None, None, need_ind=False)["pred"]
+
+
+def test_scene_prior_is_exclusive_and_needs_human_residual():
+    with pytest.raises(ValueError, match="human_residual"):
+        SharedForecastConfig(scene_prior=True)
+    with pytest.raises(ValueError, match="choose one"):
+        SharedForecastConfig(human_residual=True, human_prior=True, scene_prior=True)
+    m = SharedForecaster(_space(), SharedForecastConfig(d_model=16, n_heads=2, human_residual=True, scene_prior=True))
+    with pytest.raises(ValueError, match="no scene prior loaded"):
+        m.forecast_humans(two_people_facing(15))
+
+
+def test_untrained_model_forecasts_exactly_the_shipped_echo_for_humans_and_robot():
+    """Zero decoder: both humans get the shipped ECHO's forecast; with a robot, ECHO sees its
+    pseudo-human (robot encoder → human decoder, stood where the robot stands), the human gets
+    ECHO's forecast of that scene, and the robot's joints are its decoder's of ECHO's robot forecast."""
+    obs = two_people_facing(15, wave=True)
+    m = _model()
+    q = torch.rand(2, 15, 5) * 2 - 1
+    root, fwd = obs[:, 1, :, 0], torch.tensor([[0.0, -1.0]]).expand(2, 15, 2)
+    with torch.no_grad():
+        pred, _ = m.forecast_humans(obs)
+        human, joints, reading = m.forecast_with_robot(obs[:, 0], ROBOT, q, root, fwd)
+        # the pseudo-human, built here from its parts: decoded body-frame pose, turned to face fwd, at root
+        z = m.space.encode_robot(ROBOT, q.reshape(-1, 5))
+        local = m.space.decode_human(z).reshape(2, 15, 22, 3)
+        local = local - local[:, :, :1]
+        left = torch.tensor([-1.0, 0.0, 0.0])  # facing -z: left is -x, up y, forward -z
+        rows = torch.stack([left, torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, -1.0])])
+        pseudo = torch.einsum("ji,btkj->btki", rows, local) + root[:, :, None]
+        scene = _shipped(torch.stack([obs[:, 0], pseudo], dim=1))
+        origin, rot = m.scene_frame(obs[:, 0])
+        robot_tok = m.human_tokens(to_frame(scene, origin, rot)[:, 1])
+        want_joints = m.robot_joints(ROBOT, robot_tok)
+    np.testing.assert_allclose(pred.numpy(), _shipped(obs).numpy(), atol=1e-5)
+    np.testing.assert_allclose(human.numpy(), scene[:, 0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(reading.numpy(), scene[:, 1].numpy(), atol=1e-5)
+    np.testing.assert_allclose(joints.numpy(), want_joints.numpy(), atol=1e-5)
+    assert (scene[:, 0] - _shipped(obs)[:, 0]).abs().max() > 1e-4  # the robot's presence changes the human's
+
+
+def test_scene_prior_is_frozen_trains_both_agents_and_travels_with_the_checkpoint(tmp_path):
+    obs = two_people_facing(60, b=4, wave=True)
+    m = _model()
+    scene0 = {k: v.clone() for k, v in m.scene.state_dict().items()}
+    assert all(not p.requires_grad for p in m.scene.parameters())
+    w = st.tokenize(m, obs[:, :, :15], obs[:, :, 15:], torch.ones(4, 2, 45, 22, dtype=torch.bool))
+    assert w.prior.shape == w.fut.shape and w.prior_robot_like.shape == w.fut.shape
+    assert (w.prior[:, 0] - w.prior_robot_like[:, 0]).abs().max() > 1e-5  # person 0's prior sees person 1 as a robot
+    summary = st.train_shared(m, ToyWindows(obs), st.SharedTrainConfig(steps=3, batch=4, log_every=1))
+    assert summary["steps_done"] == 3 and np.isfinite(summary["history"][-1]["pose_m"])
+    for k, v in m.scene.state_dict().items():
+        assert torch.equal(v, scene0[k]), k
+    path = st.save(tmp_path / "sf.pt", m, {"command": "test"})
+    loaded, _ = st.load(path, m.space)
+    assert loaded.config.scene_prior and loaded.prior_source["sha256"] == m.prior_source["sha256"]
+    with torch.no_grad():
+        np.testing.assert_allclose(loaded.forecast_humans(obs[:, :, :15])[0].numpy(),
+                                   m.forecast_humans(obs[:, :, :15])[0].numpy(), atol=1e-3)  # the copy is fp16
+    blob = torch.load(path, weights_only=True)
+    del blob["scene_prior"]
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="no scene_prior weights"):
+        st.load(tmp_path / "bad.pt", m.space)
+
+
+def test_cli_trains_a_scene_prior_checkpoint(tmp_path):
+    from typer.testing import CliRunner
+
+    from echo_model.retarget import checkpoint as ck
+    from services.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "sf.pt"
+    base = ["hri", "train", "--out", str(out), "--data", "synthetic?n=2&seed=3&duration=2.5", "--steps", "2",
+            "--batch", "4", "--d-model", "16"]
+    r = runner.invoke(app, base + ["--human-residual", "--human-prior", "--scene-prior"])
+    assert r.exit_code != 0 and "choose one" in r.output
+    r = runner.invoke(app, base + ["--human-residual", "--scene-prior"])
+    assert r.exit_code == 0, r.output
+    model, meta = st.load(out, ck.load(None)[0])
+    assert model.config.scene_prior and "--scene-prior" in meta["command"]
+    assert meta["prior"]["checkpoint"].endswith("echo_default.pt")
