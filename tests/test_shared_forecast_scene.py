@@ -15,6 +15,7 @@ from echo_model.forecast import checkpoint as fck
 from echo_model.forecast.model import to_frame
 from echo_model.retarget import shared_train as st
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
+from protocol.layouts import J
 
 torch.set_num_threads(1)
 
@@ -115,3 +116,22 @@ def test_cli_trains_a_scene_prior_checkpoint(tmp_path):
     model, meta = st.load(out, ck.load(None)[0])
     assert model.config.scene_prior and "--scene-prior" in meta["command"]
     assert meta["prior"]["checkpoint"].endswith("echo_default.pt")
+
+
+def test_direction_term_scores_segment_directions():
+    """The term is added with its weight only when asked, and it has something to score."""
+    m = _model()
+    obs = two_people_facing(60, b=2, wave=True)
+    w = st.tokenize(m, obs[:, :, :15], obs[:, :, 15:], torch.ones(2, 2, 45, 22, dtype=torch.bool))
+    frames = torch.arange(0, 45, 9)
+    plain = st.loss_terms(m, w.obs, w.fut, w.fut_pose, w.fut_valid, frames, 1.0, w.prior)
+    terms = st.loss_terms(m, w.obs, w.fut, w.fut_pose, w.fut_valid, frames, 1.0, w.prior, direction_weight=2.0)
+    assert "direction" not in plain and terms["direction"] > 0
+    torch.testing.assert_close(terms["total"], plain["total"] + 2.0 * terms["direction"])
+    # as SBU: derived joints (pelvis, spine, collars, toes) unmeasured; the term still scores every frame
+    sbu = w.fut_valid.clone()
+    sbu[..., [J["pelvis"], J["spine1"], J["spine3"], J["l_collar"], J["r_collar"], J["l_foot"], J["r_foot"]]] = False
+    partial = st.loss_terms(m, w.obs, w.fut, w.fut_pose, sbu, frames, 1.0, w.prior, direction_weight=2.0)
+    torch.testing.assert_close(partial["direction"], terms["direction"])
+    sbu[..., J["l_wrist"]] = False  # a scored joint missing everywhere: nothing to score
+    assert st.loss_terms(m, w.obs, w.fut, w.fut_pose, sbu, frames, 1.0, w.prior, direction_weight=2.0)["direction"] == 0

@@ -32,7 +32,10 @@ import torch
 from echo_model.forecast.model import to_frame
 from echo_model.forecast.train import augment
 from echo_model.retarget.model import SharedSpace
-from echo_model.retarget.semantics import human_segment_directions
+from echo_model.retarget.semantics import REQUIRED_JOINTS, canonical_joints, human_segment_directions
+from protocol.layouts import J
+
+SEGMENT_JOINTS = REQUIRED_JOINTS + (J["neck"], J["head"])  # the measured joints the six segments are made of
 from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 
 log = logging.getLogger("echo_model.retarget.shared_train")
@@ -130,8 +133,9 @@ def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Te
     pose = (err * m).sum() / m.sum().clamp_min(1.0)
     terms = {"pose_m": pose, "token": tok, "total": pose + token_weight * tok}
     if direction_weight:
-        cos = (human_segment_directions(poses) * human_segment_directions(fut_pose[:, :, frames])).sum(-1)
-        whole = (m.min(dim=-1).values > 0).float()  # frames whose joints are all real
+        dirs = lambda x: human_segment_directions(canonical_joints(x))  # noqa: E731  (pelvis from the hips, as eval)
+        cos = (dirs(poses) * dirs(fut_pose[:, :, frames])).sum(-1)
+        whole = (m[..., list(SEGMENT_JOINTS)].min(dim=-1).values > 0).float()  # frames whose scored joints are real
         terms["direction"] = ((1.0 - cos).mean(-1) * whole).sum() / whole.sum().clamp_min(1.0)
         terms["total"] = terms["total"] + direction_weight * terms["direction"]
     return terms
