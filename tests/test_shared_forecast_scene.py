@@ -135,3 +135,43 @@ def test_direction_term_scores_segment_directions():
     torch.testing.assert_close(partial["direction"], terms["direction"])
     sbu[..., J["l_wrist"]] = False  # a scored joint missing everywhere: nothing to score
     assert st.loss_terms(m, w.obs, w.fut, w.fut_pose, sbu, frames, 1.0, w.prior, direction_weight=2.0)["direction"] == 0
+
+
+def test_change_gate_keeps_the_prior_for_the_first_frames_then_ramps():
+    import dataclasses
+
+    m = _model()
+    for p in m.echo.decoder.parameters():  # a trained-looking (non-zero) decoder: the trunk changes things
+        torch.nn.init.normal_(p, std=0.1)
+    obs = two_people_facing(15, wave=True)
+    with torch.no_grad():
+        full = m.forecast_humans(obs)[0]
+        m.config = dataclasses.replace(m.config, change_gate=(10, 0.5))
+        w = m.gate_weights()
+        gated = m.forecast_humans(obs)[0]
+    assert torch.all(w[:10] == 0) and w[-1] == 0.5 and torch.all(w[10:].diff() > 0)
+    np.testing.assert_allclose(gated[:, :, :10].numpy(), _shipped(obs)[:, :, :10].numpy(), atol=1e-5)
+    assert (gated[:, :, 10:] - full[:, :, 10:]).abs().max() > 1e-4 and (full - _shipped(obs)).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="change_gate"):
+        SharedForecastConfig(change_gate=(45, 1.0))
+
+
+def test_choose_gate_applies_the_rule():
+    from echo_model.retarget.hri_eval import choose_gate
+
+    def run(limb, jpe):
+        return {"limb_direction_error_deg": limb, "human_jpe_mm": jpe}
+
+    ungated = {r: {"methods": {"forecast_then_retarget": run([10.0, 15.0, 20.0], [60.0, 125.0, 250.0])},
+                   "both_humans_seen": {"echo": {"human_jpe_mm": [60.0, 125.0, 250.0]}}} for r in ("a", "b")}
+    gated = {
+        (0, 1.0): {"a": run([9.0, 14.0, 18.0], [60.0, 125.0, 250.0]), "b": run([10.1, 14.0, 18.0], [60.0, 125.0, 250.0])},
+        (6, 1.0): {"a": run([10.0, 14.9, 19.0], [60.0, 125.0, 250.0]), "b": run([10.0, 14.9, 19.0], [60.0, 125.0, 280.0])},
+        (6, 0.5): {"a": run([10.0, 15.0, 19.5], [60.0, 125.0, 250.0]), "b": run([10.0, 15.0, 19.5], [60.0, 125.0, 250.0])},
+        (15, 0.5): {"a": run([10.0, 15.0, 19.5], [60.0, 125.0, 250.0]), "b": run([10.0, 15.0, 19.5], [66.0, 125.0, 250.0])},
+        (15, 1.0): {"a": run([10.0, 15.0, 19.5], [60.0, 125.0, 250.0]), "b": run([10.0, 15.0, 19.5], [60.0, 125.0, 250.0])},
+    }
+    # (0, 1) loses robot b at 0.2 s; (6, 1) misses the JPE limit (280 > 275); of the rest, equal limbs: the
+    # smaller w, then the smaller K
+    assert choose_gate(ungated, gated) == (6, 0.5)
+    assert choose_gate(ungated, {g: gated[g] for g in ((0, 1.0), (6, 1.0))}) is None

@@ -67,8 +67,16 @@ class SharedForecastConfig(WindowConfig):
     human_prior: bool = False  # a human's forecast corrects the frozen ECHO path's (needs human_residual)
     prior_blocks: int = 12  # temporal blocks of that path (as the shipped ECHO's simlpe_blocks)
     scene_prior: bool = False  # every agent's forecast corrects the frozen xyz ECHO's of the scene (needs human_residual)
+    # None: the trunk's change counts fully (training). (K, w): none of it for the first K forecast
+    # frames, then a linear ramp up to w at the last frame; chosen on val after training (``hri gate``)
+    change_gate: tuple[int, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.change_gate is not None:  # a list from JSON
+            knee, final = self.change_gate
+            if not (0 <= int(knee) < self.horizon and float(final) >= 0.0):
+                raise ValueError(f"change_gate {self.change_gate}: needs 0 <= K < horizon and w >= 0")
+            object.__setattr__(self, "change_gate", (int(knee), float(final)))
         if (self.human_prior or self.scene_prior) and not self.human_residual:
             raise ValueError("human_prior and scene_prior need human_residual (the prior's forecast lives in the xyz part)")
         if self.human_prior and self.scene_prior:
@@ -340,7 +348,18 @@ class SharedForecaster(nn.Module):
         last = tokens[:, :, -1:]
         h = self.config.horizon
         ref = torch.stack([last[:, i].expand(-1, h, -1) if priors[i] is None else priors[i] for i in (0, 1)], dim=1)
-        return self.forward_tokens(tokens) + (ref - last), ref
+        change = self.forward_tokens(tokens) - last
+        if self.config.change_gate is not None:
+            change = change * self.gate_weights().to(change)[:, None]
+        return ref + change, ref
+
+    def gate_weights(self) -> Tensor:
+        """(H,) weight of the trunk's change per forecast frame (:attr:`SharedForecastConfig.change_gate`)."""
+        h = self.config.horizon
+        if self.config.change_gate is None:
+            return torch.ones(h)
+        knee, final = self.config.change_gate
+        return final * ((torch.arange(1, h + 1) - knee) / (h - knee)).clamp(0.0, 1.0)
 
     @staticmethod
     def scene_frame(human_obs: Tensor) -> tuple[Tensor, Tensor]:

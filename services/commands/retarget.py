@@ -428,4 +428,73 @@ def register(app: typer.Typer) -> None:
         for name, m in res["both_humans_seen"].items():
             typer.echo(f"  both humans seen, {name:<10} human_jpe_mm {m['human_jpe_mm']}")
 
+    @hri.command("gate")
+    def hri_gate_cmd(
+        shared: Path = typer.Option(..., "--shared", help="Trained shared-space ECHO (from `hri train`)."),
+        out: Path = typer.Option(..., "--out", help="The same weights with the chosen gate (.pt); a .json beside it."),
+        data: str = typer.Option("sbu?split=val", "--data", help="Held-out dyads the gate is chosen on (never test)."),
+        robots: str = typer.Option("tiago_dual,jvrc1", "--robots", help="Robots the rule must hold for, comma-separated."),
+        knees: str = typer.Option("0,6,15", "--knees", help="Candidate K: forecast frames with none of the trunk's change."),
+        weights: str = typer.Option("0.25,0.5,0.75,1", "--weights", help="Candidate w: the change's weight at the last frame."),
+        checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Shared space (default: shipped)."),
+        echo: Optional[str] = typer.Option(None, "--echo", help="xyz ECHO for forecast_then_retarget (default: shipped)."),
+        stride: int = typer.Option(1, "--stride", min=1),
+        robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
+    ) -> None:
+        """Choose how much of the trained trunk's change to keep per forecast frame, on val (a scene-prior model
+        starts from the frozen ECHO's forecast; the change is what training added to it)."""
+        import dataclasses
+
+        import torch
+
+        from echo_model.forecast.forecaster import Forecaster
+        from echo_model.retarget import shared_train as st
+        from echo_model.retarget.hri_eval import GATE_RULE, choose_gate, evaluate_hri
+        from echo_model.retarget.retargeter import Retargeter
+
+        torch.set_num_threads(1)
+        try:
+            grid = [(int(k), float(w)) for k in knees.split(",") for w in weights.split(",")]
+        except ValueError as exc:
+            raise typer.BadParameter(f"--knees/--weights: comma-separated numbers ({exc})") from None
+        fc = Forecaster.load(echo)
+        ungated: dict[str, dict] = {}
+        gated: dict[tuple[int, float], dict[str, dict]] = {g: {} for g in grid}
+        model = meta = None
+        for robot in [r.strip() for r in robots.split(",") if r.strip()]:
+            rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
+            model, meta = st.load(shared, rt_.model)
+            model.config = dataclasses.replace(model.config, change_gate=None)
+            ungated[robot] = evaluate_hri(rt_, model, data, fc, stride=stride)
+            for g in grid:
+                model.config = dataclasses.replace(model.config, change_gate=g)
+                gated[g][robot] = evaluate_hri(rt_, model, data, None, stride=stride)["methods"]["shared"]
+        if model is None:
+            raise typer.BadParameter("no robot named", param_hint="--robots")
+        chosen = choose_gate(ungated, gated)
+        rows = [{"gate": list(g), **{r: {k: m[k] for k in ("limb_direction_error_deg", "human_jpe_mm")}
+                                     for r, m in per.items()}} for g, per in gated.items()]
+        for row in rows:
+            typer.echo(f"  K={row['gate'][0]:<3} w={row['gate'][1]:<5} " + "  ".join(
+                f"{r} limb {row[r]['limb_direction_error_deg']} jpe {row[r]['human_jpe_mm']}" for r in ungated))
+        for r, res in ungated.items():
+            f = res["methods"]["forecast_then_retarget"]
+            typer.echo(f"  {r} forecast_then_retarget limb {f['limb_direction_error_deg']}  ungated shared limb "
+                       f"{res['methods']['shared']['limb_direction_error_deg']}  echo jpe "
+                       f"{res['both_humans_seen']['echo']['human_jpe_mm']}")
+        if chosen is None:
+            typer.echo(f"error: no gate meets the rule on {data} ({GATE_RULE}); nothing written", err=True)
+            raise typer.Exit(1)
+        model.config = dataclasses.replace(model.config, change_gate=chosen)
+        record = {"rule": GATE_RULE, "data": data, "chosen": list(chosen), "candidates": rows,
+                  "reference": {r: {"forecast_then_retarget": res["methods"]["forecast_then_retarget"],
+                                    "ungated_shared": res["methods"]["shared"],
+                                    "both_humans_seen": res["both_humans_seen"]} for r, res in ungated.items()},
+                  "command": " ".join(shlex.quote(a) for a in ["echo-hri", "hri", "gate", "--shared", str(shared), "--out",
+                                                               str(out), "--data", data, "--robots", robots,
+                                                               "--knees", knees, "--weights", weights])}
+        st.save(out, model, {**meta, "gate": record})
+        _write_json(out.with_suffix(".json"), {**meta, "gate": record})
+        typer.echo(f"wrote {out}: change gate K={chosen[0]} w={chosen[1]}")
+
     app.add_typer(hri, name="hri")
