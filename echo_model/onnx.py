@@ -30,13 +30,20 @@ class Graph:
         import onnx
 
         buf = io.BytesIO()
-        with warnings.catch_warnings():  # a trace fixes Python branches (e.g. on person count): callers export one graph each
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            warnings.simplefilter("ignore", DeprecationWarning)
-            warnings.filterwarnings("ignore", message="Constant folding", category=UserWarning)  # strided slices stay ops
-            torch.onnx.export(module.eval(), args, buf, input_names=input_names, output_names=output_names,
-                              dynamic_axes={k: {a: "batch"} for k, a in batch_axes.items()}, opset_version=17,
-                              dynamo=False)
+        fastpath = torch.backends.mha.get_fastpath_enabled()
+        # A frozen transformer (no parameter needs a gradient) would take torch's fused inference kernel,
+        # which has no ONNX form: trace the plain layers instead (same numbers, checked by every caller).
+        torch.backends.mha.set_fastpath_enabled(False)
+        try:
+            with warnings.catch_warnings():  # a trace fixes Python branches (e.g. on person count): one graph each
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.filterwarnings("ignore", message="Constant folding", category=UserWarning)  # strided slices
+                torch.onnx.export(module.eval(), args, buf, input_names=input_names, output_names=output_names,
+                                  dynamic_axes={k: {a: "batch"} for k, a in batch_axes.items()}, opset_version=17,
+                                  dynamo=False)
+        finally:
+            torch.backends.mha.set_fastpath_enabled(fastpath)
         self.threads = max(1, threads)
         self.dynamic = self._session(buf.getvalue())
         self.inputs = {i.name for i in self.dynamic.get_inputs()}  # unused inputs are pruned by the export

@@ -30,7 +30,11 @@ from services.profile import ForecastConfig, Profile
 log = logging.getLogger("echo.forecast.hri")
 HISTORY_S = 3.0  # robot samples kept
 STALE_MS = 500.0  # a robot stream silent this long is not the robot's past any more
-RUNTIME_TOLERANCE_RAD = 1e-4  # onnxruntime vs torch, per forecast joint angle (rad, or m)
+# onnxruntime vs torch: per forecast joint angle (rad, or m for a prismatic joint), and per joint of the
+# robot's human reading (m, the forecaster's RUNTIME_TOLERANCE_M). With a scene prior the robot decoder
+# turns the xyz ECHO's float32 reordering (~5e-5 m) into up to ~1.5e-3 rad, so the angle bound is wider.
+RUNTIME_TOLERANCE_RAD = 3e-3
+RUNTIME_TOLERANCE_M = 1e-4
 
 
 class RobotHistory:
@@ -119,34 +123,24 @@ class SharedRobotForecaster:
         with torch.inference_mode():
             want = [t.numpy() for t in self._module(*(torch.as_tensor(a) for a in args))]
         got = graph.run(dict(zip(("human", "q", "root", "fwd"), args)))
-        err = max(float(np.abs(g - w).max()) for g, w in zip(got, want))
-        if not err <= RUNTIME_TOLERANCE_RAD:
-            log.warning("robot %s: onnxruntime shared forecast differs from torch by %.2e (> %.0e): keeping torch",
-                        self.robot, err, RUNTIME_TOLERANCE_RAD)
+        err = [float(np.abs(g - w).max()) for g, w in zip(got, want)]
+        if not (err[0] <= RUNTIME_TOLERANCE_RAD and err[1] <= RUNTIME_TOLERANCE_M):
+            log.warning("robot %s: onnxruntime shared forecast differs from torch by %.2e rad, %.2e m (> %.0e, %.0e): "
+                        "keeping torch", self.robot, *err, RUNTIME_TOLERANCE_RAD, RUNTIME_TOLERANCE_M)
             return
         self._graph, self.runtime = graph, "onnxruntime"
 
     def _moving_input(self, t: int, j: int) -> tuple[np.ndarray, ...]:
         """One scene's model input with motion in it (a check on a still pose would pass anything)."""
         rng = np.random.default_rng(0)
-        human = (self._stick(t) + np.linspace(0, 0.2, t, dtype=np.float32)[:, None, None]
+        pose = self.retargeter.check_poses(2)[0]  # a body the shared space decodes: no degenerate bones
+        human = (pose + np.linspace(0, 0.2, t, dtype=np.float32)[:, None, None]
                  * rng.normal(0, 1, (1, 1, 3)).astype(np.float32))[None]
         lo, hi = (np.clip(b, -3.0, 3.0) for b in (self.retargeter.lower, self.retargeter.upper))  # continuous joints
         q = (lo + (hi - lo) * np.linspace(0.3, 0.6, t)[:, None]).astype(np.float32)[None]
         root = np.stack([np.linspace(1.0, 1.1, t), np.zeros(t), np.full(t, 1.5)], -1).astype(np.float32)[None]
         fwd = np.tile(np.float32([0.0, -1.0]), (1, t, 1))
         return human.astype(np.float32), q, root, fwd
-
-    @staticmethod
-    def _stick(t: int) -> np.ndarray:
-        """(t, 22, 3) a stick figure: left is +x, so it has a facing."""
-        from protocol.layouts import J
-
-        pose = np.zeros((t, 22, 3), np.float32)
-        for side, x in (("l", 0.15), ("r", -0.15)):
-            pose[:, J[f"{side}_hip"], 0] = pose[:, J[f"{side}_shoulder"], 0] = x
-            pose[:, J[f"{side}_shoulder"], 1] = 0.5
-        return pose
 
     def forecast(self, human: np.ndarray, q_past: np.ndarray, root: np.ndarray,
                  fwd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

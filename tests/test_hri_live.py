@@ -141,7 +141,7 @@ def test_live_shared_forecast_runs_in_onnxruntime_and_matches_torch():
 
     from echo_model.data.synthetic import generate
     from echo_model.retarget.shared_forecast import facing
-    from services.hri_shared import RUNTIME_TOLERANCE_RAD, SharedRobotForecaster
+    from services.hri_shared import RUNTIME_TOLERANCE_M, RUNTIME_TOLERANCE_RAD, SharedRobotForecaster
     from services.profile import profile_from_dict
 
     profile = profile_from_dict(profile_dict("t0", 7447, {"forecast": {"hri": "shared"}}))
@@ -158,5 +158,5 @@ def test_live_shared_forecast_runs_in_onnxruntime_and_matches_torch():
         want, want_reading = ref.forecast(obs[0], q_past, obs[1][:, 0], fwd)
         assert got.shape == (45, len(hri.retargeter.joint_names)) and got_reading.shape == (45, 22, 3)
         assert np.abs(got - want).max() <= RUNTIME_TOLERANCE_RAD
-        assert np.abs(got_reading - want_reading).max() <= RUNTIME_TOLERANCE_RAD  # the polish target, in m
+        assert np.abs(got_reading - want_reading).max() <= RUNTIME_TOLERANCE_M  # the polish target
         assert np.abs(want - q_past[-1]).max() > 1e-3  # the forecast moves: the check is not on a constant
