@@ -35,11 +35,9 @@ def _shipped(world: torch.Tensor) -> torch.Tensor:
         return echo(world, None, None, need_ind=False)["pred"]
 
 
-def test_scene_prior_is_exclusive_and_needs_human_residual():
+def test_scene_prior_needs_human_residual_and_its_weights():
     with pytest.raises(ValueError, match="human_residual"):
         SharedForecastConfig(scene_prior=True)
-    with pytest.raises(ValueError, match="choose one"):
-        SharedForecastConfig(human_residual=True, human_prior=True, scene_prior=True)
     m = SharedForecaster(_space(), SharedForecastConfig(d_model=16, n_heads=2, human_residual=True, scene_prior=True))
     with pytest.raises(ValueError, match="no scene prior loaded"):
         m.forecast_humans(two_people_facing(15))
@@ -109,8 +107,8 @@ def test_cli_trains_a_scene_prior_checkpoint(tmp_path):
     out = tmp_path / "sf.pt"
     base = ["hri", "train", "--out", str(out), "--data", "synthetic?n=2&seed=3&duration=2.5", "--steps", "2",
             "--batch", "4", "--d-model", "16"]
-    r = runner.invoke(app, base + ["--human-residual", "--human-prior", "--scene-prior"])
-    assert r.exit_code != 0 and "choose one" in r.output
+    r = runner.invoke(app, base + ["--scene-prior"])
+    assert r.exit_code != 0 and "--human-residual" in r.output
     r = runner.invoke(app, base + ["--human-residual", "--scene-prior"])
     assert r.exit_code == 0, r.output
     model, meta = st.load(out, ck.load(None)[0])
@@ -175,3 +173,25 @@ def test_choose_gate_applies_the_rule():
     # smaller w, then the smaller K
     assert choose_gate(ungated, gated) == (6, 0.5)
     assert choose_gate(ungated, {g: gated[g] for g in ((0, 1.0), (6, 1.0))}) is None
+
+
+def test_cli_seed_fixes_the_whole_run(tmp_path):
+    """Same --seed, same weights (initialisation included); another seed, other weights."""
+    from typer.testing import CliRunner
+
+    from echo_model.retarget import checkpoint as ck
+    from services.cli import app
+
+    space = ck.load(None)[0]
+    runner = CliRunner()
+
+    def train(seed: int, name: str) -> dict:
+        out = tmp_path / name
+        r = runner.invoke(app, ["hri", "train", "--out", str(out), "--data", "synthetic?n=2&seed=3&duration=2.5",
+                                "--steps", "3", "--batch", "4", "--d-model", "16", "--seed", str(seed)])
+        assert r.exit_code == 0, r.output
+        return st.load(out, space)[0].echo.state_dict()
+
+    a, b, c = train(0, "a.pt"), train(0, "b.pt"), train(1, "c.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], c[k]) for k in a)

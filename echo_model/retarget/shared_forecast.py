@@ -22,18 +22,17 @@ its xyz part is the frozen human decoder's reading of its robot latent (robot en
 decoder), so it still enters only through its robot encoder and leaves through its robot
 decoder; training shows person 1 that way half the time, as a robot would look.
 
-``human_prior`` (needs ``human_residual``; issue 11's human accuracy, the long horizons): a
-human agent's forecast starts from a frozen per-person path instead of from its last observed
-pose: the siMLPe path inside the shipped xyz ECHO (``EchoConfig.simlpe_path``; its weights are
-copied out of ``echo_default.pt`` by :meth:`SharedForecaster.load_prior` and stored with the
-shared checkpoint), run on the agent's own observed xyz poses. The path's forecast is turned into
-tokens (:meth:`SharedForecaster.human_tokens`) and the trunk's residual is taken to those instead
-of to the last observed token: forecast token = path token + trunk change, and the pose is read
-back relative to the path token (its xyz part plus the frozen decoder's change from the path's
-latent). With the zero-initialised decoder an untrained model forecasts exactly the path. A
-robot agent has no xyz past, so no path: its forecast token is the trunk's, read by its robot
-decoder, as without the switch. (Tried on val and dropped, docs/robots.md: a learned per-frame
-weight on the path, and the trunk's window padded with the path's tokens.)
+``scene_prior`` (needs ``human_residual``; issue 11): every agent's forecast starts from the
+frozen xyz ECHO's forecast of the scene (the shipped ``echo_default.pt``, copied into the shared
+checkpoint by :meth:`SharedForecaster.load_scene_prior`) instead of from its last observed pose. A
+robot agent enters that ECHO as its pseudo-human (:meth:`SharedForecaster.pseudo_human`: robot
+encoder → human decoder, stood where it stands), exactly as ``forecast_then_retarget`` shows it.
+Each agent's forecast is turned into tokens, the trunk's output is a change from them, and a pose
+is read back relative to them. With the zero-initialised decoder an untrained model forecasts
+exactly that ECHO, for the human and (through its robot decoder) for the robot. ``change_gate``,
+chosen on val after training (``hri gate``), keeps none of the trunk's change for the first
+frames and ramps it in after. (The earlier ``human_prior``, ECHO's per-person path for the
+human only, was replaced by it: docs/robots.md.)
 """
 
 from __future__ import annotations
@@ -64,8 +63,6 @@ class SharedForecastConfig(WindowConfig):
     n_refine: int = 2
     dropout: float = 0.1
     human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
-    human_prior: bool = False  # a human's forecast corrects the frozen ECHO path's (needs human_residual)
-    prior_blocks: int = 12  # temporal blocks of that path (as the shipped ECHO's simlpe_blocks)
     scene_prior: bool = False  # every agent's forecast corrects the frozen xyz ECHO's of the scene (needs human_residual)
     # None: the trunk's change counts fully (training). (K, w): none of it for the first K forecast
     # frames, then a linear ramp up to w at the last frame; chosen on val after training (``hri gate``)
@@ -77,10 +74,8 @@ class SharedForecastConfig(WindowConfig):
             if not (0 <= int(knee) < self.horizon and float(final) >= 0.0):
                 raise ValueError(f"change_gate {self.change_gate}: needs 0 <= K < horizon and w >= 0")
             object.__setattr__(self, "change_gate", (int(knee), float(final)))
-        if (self.human_prior or self.scene_prior) and not self.human_residual:
-            raise ValueError("human_prior and scene_prior need human_residual (the prior's forecast lives in the xyz part)")
-        if self.human_prior and self.scene_prior:
-            raise ValueError("human_prior and scene_prior are two priors for the same agents: choose one")
+        if self.scene_prior and not self.human_residual:
+            raise ValueError("scene_prior needs human_residual (the prior's forecast lives in the xyz part)")
 
 
 def facing(poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -163,59 +158,16 @@ class SharedForecaster(nn.Module):
                           residual_last_pose=True, person_frame=False, center_persons=False)
         self.echo = EchoModel(ecfg, TokenEncoder(self.token_dim, c.d_model, pose_dim),
                               TokenDecoder(self.token_dim, self.packed_joints, c.d_model))
-        self.prior = None
         self.prior_source: dict = {}
         self.scene: nn.Module | None = None  # scene_prior: the frozen xyz ECHO (load_scene_prior or a checkpoint)
         self.scene_kind = "echo"
-        if c.human_prior:
-            from echo_model.forecast.simlpe import SiMLPeCore
-
-            # Untrained until load_prior (or a checkpoint) fills it; an untrained path is zero-velocity.
-            self.prior = SiMLPeCore(22, c.observe, c.horizon, c.prior_blocks).eval()
-            for p in self.prior.parameters():
-                p.requires_grad_(False)
 
     def train(self, mode: bool = True) -> "SharedForecaster":
         super().train(mode)
         self.space.eval()  # frozen, always
-        if self.prior is not None:
-            self.prior.eval()
         if self.scene is not None:
             self.scene.eval()
         return self
-
-    # ------------------------------------------------------------------ the frozen path (human_prior)
-    def load_prior(self, checkpoint=None) -> dict:
-        """Copy the per-person siMLPe path out of an xyz ECHO checkpoint (default: the shipped
-        ``echo_default.pt``) into the frozen prior. Returns where it came from (path, sha256)."""
-        import hashlib
-        from pathlib import Path
-
-        from echo_model.forecast import checkpoint as ckpt_io
-
-        if self.prior is None:
-            raise ValueError("load_prior: this model has no human_prior")
-        path = ckpt_io.DEFAULT_ECHO if checkpoint in (None, "", "default") else Path(checkpoint)
-        ck = ckpt_io.load(path)
-        cfg = ck.config
-        want = (22, self.config.observe, self.config.horizon, self.config.prior_blocks)
-        if ck.kind != "echo" or not getattr(cfg, "simlpe_path", False) or (
-                cfg.num_joints, cfg.observe, cfg.horizon, cfg.simlpe_blocks) != want:
-            raise ckpt_io.CheckpointError(f"checkpoint {path}: no per-person path of (joints, observe, horizon, "
-                                          f"blocks) {want}")
-        state = {k[len("simlpe."):]: v for k, v in ck.state_dict.items() if k.startswith("simlpe.")}
-        self.prior.load_state_dict(state)
-        self.prior_source = {"checkpoint": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
-                             "code_version": ck.code_version}
-        return self.prior_source
-
-    def prior_tokens(self, poses: Tensor) -> Tensor:
-        """(B, To, 22, 3) observed scene-frame poses of a human → (B, H, token_dim) tokens of the frozen
-        path's forecast (the path puts the person in its own frame, so the scene frame is moot)."""
-        from echo_model.forecast.simlpe import residual_forecast
-
-        with torch.no_grad():
-            return self.human_tokens(residual_forecast(self.prior, poses[:, None])[:, 0])
 
     # ------------------------------------------------------------------ the frozen scene forecast (scene_prior)
     def load_scene_prior(self, checkpoint=None) -> dict:
@@ -315,7 +267,7 @@ class SharedForecaster(nn.Module):
 
         With ``human_residual``: the token's xyz part (last observed pose + the trunk's change) plus
         the frozen decoder's change from ``last`` (B, 1, token_dim), the last observed token (with
-        ``human_prior``: (B, T, token_dim), the path's tokens, :meth:`forecast_tokens`)."""
+        ``scene_prior``: (B, T, token_dim), the prior's tokens, :meth:`forecast_tokens`)."""
         lat = self.space.config.latent_dim
         local = self._decoded_local(tokens[..., :lat])
         if self.config.human_residual:
@@ -335,7 +287,7 @@ class SharedForecaster(nn.Module):
     # ------------------------------------------------------------------ forecast
     def forward_tokens(self, tokens: Tensor) -> Tensor:
         """(B, 2, To, token_dim) → (B, 2, H, token_dim) forecast tokens (the trunk's, residual to the
-        last observed token; :meth:`forecast_tokens` adds the paths of ``human_prior``)."""
+        last observed token; :meth:`forecast_tokens` adds the prior of ``scene_prior``)."""
         packed = nn.functional.pad(tokens, (0, self.packed_joints * 3 - self.token_dim)).unflatten(-1, (self.packed_joints, 3))
         out = self.echo(packed, need_ind=False)["pred"]
         return out.flatten(-2)[..., :self.token_dim]
@@ -343,7 +295,7 @@ class SharedForecaster(nn.Module):
     def forecast_tokens(self, tokens: Tensor, priors: tuple[Tensor | None, Tensor | None] = (None, None)
                         ) -> tuple[Tensor, Tensor]:
         """(B, 2, To, F) observed tokens and, per agent, its path's tokens (B, H, F) or None (a robot,
-        or no ``human_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
+        without ``scene_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
         (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the path's."""
         last = tokens[:, :, -1:]
         h = self.config.horizon
@@ -368,18 +320,14 @@ class SharedForecaster(nn.Module):
 
     def priors_of(self, tok: Tensor, world: Tensor, origin: Tensor, rot: Tensor,
                   robot_agent: bool = False) -> tuple[Tensor | None, Tensor | None]:
-        """Per agent, the prior's forecast tokens (B, H, F) or None: ``tok`` (B, 2, To, F) the
-        observed tokens, ``world`` (B, 2, To, 22, 3) the observed poses; agent 1 a robot (or shown as
-        one) when ``robot_agent``: the path has nothing for it, the scene prior sees its pseudo-human."""
-        if self.config.scene_prior:
-            if robot_agent:
-                pseudo = from_frame(self.pseudo_human(tok[:, 1]), origin, rot)
-                world = torch.stack([world[:, 0], pseudo], dim=1)
-            return self.scene_prior_tokens(world, origin, rot)
-        if self.prior is None:
+        """Per agent, the scene prior's forecast tokens (B, H, F), or None without ``scene_prior``:
+        ``tok`` (B, 2, To, F) the observed tokens, ``world`` (B, 2, To, 22, 3) the observed poses;
+        with ``robot_agent`` the prior sees agent 1 as its pseudo-human (a robot, or shown as one)."""
+        if not self.config.scene_prior:
             return None, None
-        x = to_frame(world, origin, rot)
-        return self.prior_tokens(x[:, 0]), None if robot_agent else self.prior_tokens(x[:, 1])
+        if robot_agent:
+            world = torch.stack([world[:, 0], from_frame(self.pseudo_human(tok[:, 1]), origin, rot)], dim=1)
+        return self.scene_prior_tokens(world, origin, rot)
 
     def forecast_humans(self, obs: Tensor) -> Tensor:
         """Two humans (B, 2, To, 22, 3) world → (B, 2, H, 22, 3) world (the training task)."""

@@ -10,10 +10,10 @@ scored by the pose loss), and a sample's person 1 is shown robot-like (its xyz p
 from its latent, :meth:`SharedForecaster.robot_like`) with probability ``robot_like_p``: at run
 time the robot agent has no xyz pose of its own, and training must have seen that.
 
-With ``human_prior`` the frozen path's forecast of each person (its tokens) is computed with the
-windows' tokens; a human agent's forecast tokens are the path's plus the trunk's change
-(:meth:`SharedForecaster.forecast_tokens`) for both losses. A person 1 shown robot-like has no path
-(a robot has none): its tokens are the trunk's, as without the switch.
+With ``scene_prior`` the frozen ECHO's forecast of each window (its tokens) is computed with the
+windows' tokens, twice: once with person 1 seen as the human they are and once as a robot would be
+(its pseudo-human); a sample shown robot-like uses the second. An agent's forecast tokens are the
+prior's plus the trunk's change (:meth:`SharedForecaster.forecast_tokens`) for every loss.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class TokenWindows:
     fut: torch.Tensor  # (N, 2, H, F)
     fut_pose: torch.Tensor  # (N, 2, H, 22, 3) scene frame
     fut_valid: torch.Tensor  # (N, 2, H, 22)
-    prior: torch.Tensor | None = None  # (N, 2, H, F) tokens of the prior's forecast (human_prior, scene_prior)
+    prior: torch.Tensor | None = None  # (N, 2, H, F) tokens of the scene prior's forecast (scene_prior)
     prior_robot_like: torch.Tensor | None = None  # scene_prior: the same with person 1 seen as a robot would be
 
     def take(self, idx: torch.Tensor) -> "TokenWindows":
@@ -103,10 +103,9 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
         tok = lambda x: torch.stack([model.human_tokens(x[:, 0]), model.human_tokens(x[:, 1])], 1)  # noqa: E731
         tok_o = tok(xo)
         part = (tok_o, tok(xf), xf)
-        if model.prior is not None or model.config.scene_prior:
-            part += (torch.stack(model.priors_of(tok_o, o, origin, rot), 1),)
         if model.config.scene_prior:
-            part += (torch.stack(model.priors_of(tok_o, o, origin, rot, robot_agent=True), 1),)
+            part += (torch.stack(model.priors_of(tok_o, o, origin, rot), 1),
+                     torch.stack(model.priors_of(tok_o, o, origin, rot, robot_agent=True), 1))
         parts.append(part)
     cat = [torch.cat(x) for x in zip(*parts)]
     return TokenWindows(*cat[:3], fut_valid, *cat[3:])
@@ -114,12 +113,12 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
 
 def loss_terms(model: SharedForecaster, obs_tok: torch.Tensor, fut_tok: torch.Tensor, fut_pose: torch.Tensor,
                fut_valid: torch.Tensor, frames: torch.Tensor, token_weight: float, prior: torch.Tensor | None = None,
-               prior_agents: tuple[bool, bool] = (True, True), direction_weight: float = 0.0) -> dict[str, torch.Tensor]:
+               direction_weight: float = 0.0) -> dict[str, torch.Tensor]:
     """Token loss on every future frame; pose loss (decoded, scene frame) on the sampled ``frames``,
     and with ``direction_weight`` a segment-direction term there (upper arms, forearms, torso, head:
     the directions ``hri eval`` scores a robot on, which a position loss weighs little).
-    ``prior`` (B, 2, H, F): the prior's tokens (human_prior, scene_prior), used for the ``prior_agents``."""
-    priors = (None, None) if prior is None else tuple(prior[:, i] if prior_agents[i] else None for i in (0, 1))
+    ``prior`` (B, 2, H, F): the scene prior's tokens, if any."""
+    priors = (None, None) if prior is None else (prior[:, 0], prior[:, 1])
     pred, ref = model.forecast_tokens(obs_tok, priors)  # (B, 2, H, F) each
     fm = fut_valid.any(dim=-1).float()[..., None]  # frames with any real joint (not padding)
     core = model.core_dim
@@ -191,9 +190,9 @@ def train_shared(model: SharedForecaster, windows, cfg: SharedTrainConfig, resum
         if robot_like:
             with torch.no_grad():
                 obs_tok = torch.stack([obs_tok[:, 0], model.robot_like(obs_tok[:, 1])], dim=1)
-        prior = tw.prior_robot_like if robot_like and model.config.scene_prior else tw.prior
+        prior = tw.prior_robot_like if robot_like else tw.prior
         terms = loss_terms(model, obs_tok, tw.fut, tw.fut_pose, tw.fut_valid, frames, cfg.token_weight, prior,
-                           (True, model.config.scene_prior or not robot_like), cfg.direction_weight)
+                           cfg.direction_weight)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -225,8 +224,6 @@ def save(path: str | Path, model: SharedForecaster, meta: dict) -> Path:
     torch.save({"format": FORMAT, "config": model.config.to_dict(), "latent_dim": model.space.config.latent_dim,
                 "human_fingerprint": human_fingerprint(model.space), "echo_config": model.echo.config.to_dict(),
                 "state_dict": model.echo.state_dict(),
-                **({"prior_state_dict": model.prior.state_dict(), "prior_source": model.prior_source}
-                   if model.prior is not None else {}),
                 **({"scene_prior": {"kind": model.scene_kind, "config": model.scene.config.to_dict(),
                                     "state_dict": {k: v.half() if v.is_floating_point() else v
                                                    for k, v in model.scene.state_dict().items()}},
@@ -260,14 +257,6 @@ def load(path: str | Path | None, space: SharedSpace) -> tuple[SharedForecaster,
         model.echo.load_state_dict(blob["state_dict"])
     except RuntimeError as exc:
         raise CheckpointError(f"shared forecast checkpoint {path}: weights do not fit this ECHO trunk ({exc})") from exc
-    if model.prior is not None:  # human_prior: the frozen path travels with the checkpoint
-        if "prior_state_dict" not in blob:
-            raise CheckpointError(f"shared forecast checkpoint {path}: human_prior but no prior_state_dict")
-        try:
-            model.prior.load_state_dict(blob["prior_state_dict"])
-        except RuntimeError as exc:
-            raise CheckpointError(f"shared forecast checkpoint {path}: prior weights do not fit ({exc})") from exc
-        model.prior_source = dict(blob.get("prior_source", {}))
     if model.config.scene_prior:  # the frozen xyz ECHO travels with the checkpoint (fp16, as it ships)
         scene = blob.get("scene_prior")
         if not isinstance(scene, dict):

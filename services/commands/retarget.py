@@ -311,9 +311,6 @@ def register(app: typer.Typer) -> None:
         layers: int = typer.Option(1, "--layers", min=1, help="Self-attention layers and refinement iterations."),
         human_residual: bool = typer.Option(False, "--human-residual/--latent-only",
                                             help="A human's own xyz pose beside the frozen latent (in and out)."),
-        human_prior: bool = typer.Option(False, "--human-prior/--no-human-prior",
-                                         help="With --human-residual: a human's forecast corrects the frozen per-person "
-                                              "path of the xyz ECHO (--prior-echo) instead of holding its last pose."),
         scene_prior: bool = typer.Option(False, "--scene-prior/--no-scene-prior",
                                          help="With --human-residual: every agent's forecast (the robot's too) corrects "
                                               "the frozen xyz ECHO's forecast of the scene (--prior-echo)."),
@@ -341,21 +338,17 @@ def register(app: typer.Typer) -> None:
 
         if speed and not augment:
             raise typer.BadParameter("--speed needs --augment (it is part of the augmentation)", param_hint="--speed")
-        for flag, on in (("--human-prior", human_prior), ("--scene-prior", scene_prior)):
-            if on and not human_residual:
-                raise typer.BadParameter(f"{flag} needs --human-residual (the prior's forecast is xyz)", param_hint=flag)
-        if human_prior and scene_prior:
-            raise typer.BadParameter("--human-prior and --scene-prior are two priors: choose one", param_hint="--scene-prior")
-        if prior_echo and not (human_prior or scene_prior):
-            raise typer.BadParameter("--prior-echo needs --human-prior or --scene-prior", param_hint="--prior-echo")
+        if scene_prior and not human_residual:
+            raise typer.BadParameter("--scene-prior needs --human-residual (the prior's forecast is xyz)",
+                                     param_hint="--scene-prior")
+        if prior_echo and not scene_prior:
+            raise typer.BadParameter("--prior-echo needs --scene-prior", param_hint="--prior-echo")
         torch.set_num_threads(threads)
         space, _, _ = ck.load(checkpoint)
         fcfg = SharedForecastConfig(d_model=d_model, n_self_layers=layers, n_refine=layers, human_residual=human_residual,
-                                    human_prior=human_prior, scene_prior=scene_prior)
+                                    scene_prior=scene_prior)
         torch.manual_seed(seed)  # the trunk's initial weights too: --seed fixes the whole run
         model = SharedForecaster(space, fcfg)
-        if human_prior:
-            model.load_prior(prior_echo)
         if scene_prior:
             model.load_scene_prior(prior_echo)
         w = make_windows(load(data), fcfg.observe, fcfg.horizon, stride=2, fps=30, allow_partial=True, min_future=15)
@@ -373,7 +366,7 @@ def register(app: typer.Typer) -> None:
         summary = st.train_shared(model, w, cfg, resume=state, on_checkpoint=save_partial)
         command = ["echo-hri", "hri", "train", "--out", str(out), "--data", data, "--steps", str(steps), "--batch", str(batch),
                    "--d-model", str(d_model), "--layers", str(layers)] + (["--human-residual"] if human_residual else []) + (
-                   ["--human-prior"] if human_prior else []) + (["--scene-prior"] if scene_prior else []) + (
+                   ["--scene-prior"] if scene_prior else []) + (
                    ["--prior-echo", str(prior_echo)] if prior_echo else []) + (
                    ["--augment", "--speed", str(speed)] if augment else []) + [
                    "--lr", str(lr)] + (["--direction-weight", str(direction_weight)] if direction_weight else []) + [
@@ -382,7 +375,7 @@ def register(app: typer.Typer) -> None:
                    ["--checkpoint", str(checkpoint)] if checkpoint else []) + (["--resume"] if resume else [])
         meta = {"command": " ".join(shlex.quote(a) for a in command), "data": data, "windows": len(w),
                 "train_config": cfg.to_dict(), "torch_threads": threads,
-                **({"prior": model.prior_source} if human_prior or scene_prior else {}),
+                **({"prior": model.prior_source} if scene_prior else {}),
                 **{k: v for k, v in summary.items() if k != "history"}}
         st.save(out, model, meta)
         _write_json(out.with_suffix(".json"), {**meta, "history": summary["history"]})
