@@ -14,9 +14,9 @@ services:
   ingest:   {source: "synthetic?n=24&seed=7&duration=6", rate_hz: 30}
   # hri: retarget (default): a retarget service turns p1's forecast into the robot's target (one
   # polish step on the network's joint angles). The alternative `hri: shared` (the forecast worker
-  # makes the targets, no retarget service) is better on TIAGo++'s limb directions at 0.2 and 0.5 s
-  # (SBU test, 11.1 / 19.9 vs 12.1 / 20.1 deg) but 1.5 deg worse at 1.0 s (25.5 vs 24.0), and its
-  # robot call costs more here (6.4 vs 3.4 ms), so the demo retargets; docs/robots.md.
+  # makes the targets, no retarget service) equals it on TIAGo++'s limb directions at 0.2 s and is
+  # worse at 0.5 and 1.0 s (SBU test, 20.4 / 24.8 vs 20.1 / 23.7 deg), and its robot call costs more
+  # here (5.9 vs 3.4 ms), so the demo retargets; docs/robots.md.
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 200, stale_after_ms: 300}
