@@ -45,9 +45,9 @@ cp "$OUT/simlpe.pt" echo_model/weights/simlpe_default.pt
 echo-hri eval --data 'sbu?split=val' --intent label --json "$OUT/val_label.json"
 echo-hri eval --data 'sbu?split=val' --intent none --json "$OUT/val_none.json"
 # 5. The shared-space forecaster (docs/robots.md): every agent's forecast (the robot's too) is a correction of the
-#    frozen ECHO above (copied into the checkpoint), kept only after the first 15 forecast frames by a gate chosen on
-#    val (`hri gate`); of seven candidates (steps 1000/3000, direction weight 0/3/10, seeds 0/1; the .json beside
-#    the weights) this one had the lowest gated 1.0 s limb direction error on val.
+#    frozen ECHO above (copied into the checkpoint), kept only after the first K forecast frames by a gate chosen on
+#    val (`hri gate`; K=6, w=1 with the shipped retargeter); of seven candidates (steps 1000/3000, direction weight
+#    0/3/10, seeds 0/1; the .json beside the weights) this one had the lowest gated 1.0 s limb direction error on val.
 echo-hri hri train --out "$OUT/shared_trunk.pt" --data 'sbu?split=train' --steps 3000 --batch 32 --d-model 64 --layers 1 \
     --human-residual --scene-prior --lr 0.001 --direction-weight 10 --seed 0 --threads 1  # the prior: echo_default.pt above
 echo-hri hri gate --shared "$OUT/shared_trunk.pt" --out "$OUT/shared.pt" --data 'sbu?split=val'
