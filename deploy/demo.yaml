@@ -15,8 +15,8 @@ services:
   # hri: retarget (default): a retarget service turns p1's forecast into the robot's target (one
   # polish step on the network's joint angles). The alternative `hri: shared` (the forecast worker
   # makes the targets, no retarget service) equals it on TIAGo++'s limb directions at 0.2 s and is
-  # worse at 0.5 and 1.0 s (SBU test, 20.4 / 24.8 vs 20.1 / 23.7 deg), and its robot call costs more
-  # here (5.9 vs 3.4 ms), so the demo retargets; docs/robots.md.
+  # worse at 0.5 and 1.0 s (SBU test, 20.4 / 24.8 vs 20.1 / 23.7 deg), and capture -> command takes
+  # longer here (p50 12 vs 5 ms, bench/pipeline_bench.py --hri), so the demo retargets; docs/robots.md.
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 200, stale_after_ms: 300}
