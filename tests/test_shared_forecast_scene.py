@@ -195,3 +195,36 @@ def test_cli_seed_fixes_the_whole_run(tmp_path):
     a, b, c = train(0, "a.pt"), train(0, "b.pt"), train(1, "c.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(not torch.equal(a[k], c[k]) for k in a)
+
+
+def test_cli_gate_writes_the_chosen_gate_or_says_none_qualifies(tmp_path):
+    """`hri gate` on real URDFs and a synthetic dyad: it runs the whole grid through `hri eval`,
+    and either writes the weights with the gate its rule picked (and the grid beside them) or
+    exits 1 with one line and writes nothing."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from echo_model.retarget import checkpoint as ck
+    from echo_model.robots.search_path import shared_robots_dir
+    from services.cli import app
+
+    if not (shared_robots_dir() / "jvrc1/jvrc1.urdf").is_file():
+        pytest.skip(f"jvrc1 URDF absent under {shared_robots_dir()}")
+    runner = CliRunner()
+    data = "synthetic?n=2&seed=3&duration=2.5"
+    trunk, out = tmp_path / "trunk.pt", tmp_path / "gated.pt"
+    r = runner.invoke(app, ["hri", "train", "--out", str(trunk), "--data", data, "--steps", "2", "--batch", "4",
+                            "--d-model", "16", "--human-residual", "--scene-prior"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["hri", "gate", "--shared", str(trunk), "--out", str(out), "--data", data, "--robots", "jvrc1",
+                            "--knees", "0,6", "--weights", "0,1", "--stride", "8"])
+    assert r.exit_code in (0, 1), r.output
+    assert r.output.count("K=") >= 4  # every candidate of the grid was scored
+    if r.exit_code == 1:
+        assert "no gate meets the rule" in r.output and not out.exists()
+        return
+    model, meta = st.load(out, ck.load(None)[0])
+    chosen = tuple(meta["gate"]["chosen"])
+    assert model.config.change_gate == chosen and chosen in {(0, 0.0), (0, 1.0), (6, 0.0), (6, 1.0)}
+    assert len(json.loads(out.with_suffix(".json").read_text())["gate"]["candidates"]) == 4
