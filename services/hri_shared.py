@@ -10,9 +10,10 @@ command stream (``JointCommand``), or, before the robot reports anything, from t
 observed past of the person it stands in for (the ``hri eval`` setting). Where it stands (root,
 facing) is that person's observed place: the profile has no robot base pose.
 The robot's forecast is clamped and polished toward what it stands for (the human decoder's
-reading of the same forecast), as the retargeter does. The robot's forecast runs in ONNX Runtime (one fixed-size graph of the robot's part of the
-model, checked against torch at load, :data:`RUNTIME_TOLERANCE_RAD`; torch with a warning if they
-disagree): eager torch spends ~9 ms a call on this small model, most of it per-op overhead.
+reading of the same forecast), as the retargeter does. It runs in ONNX Runtime (one fixed-size
+graph of the robot's part of the model, checked against torch at load,
+:data:`RUNTIME_TOLERANCE_RAD` and :data:`RUNTIME_TOLERANCE_M`; torch with a warning if they
+disagree): eager torch pays a per-op overhead on this many small ops that the graph does not.
 This module is zenoh-free; ``services.forecast`` wires it.
 """
 

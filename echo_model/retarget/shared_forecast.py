@@ -318,23 +318,24 @@ class SharedForecaster(nn.Module):
         """Frame of the human (person 0) at its last observed pose: (origin (B, 3), rotation (B, 3, 3))."""
         return person_frame(human_obs[:, None])
 
-    def priors_of(self, tok: Tensor, world: Tensor, origin: Tensor, rot: Tensor,
-                  robot_agent: bool = False) -> tuple[Tensor | None, Tensor | None]:
+    def priors_of(self, tok: Tensor, world0: Tensor, world1: Tensor | None, origin: Tensor,
+                  rot: Tensor) -> tuple[Tensor | None, Tensor | None]:
         """Per agent, the scene prior's forecast tokens (B, H, F), or None without ``scene_prior``:
-        ``tok`` (B, 2, To, F) the observed tokens, ``world`` (B, 2, To, 22, 3) the observed poses;
-        with ``robot_agent`` the prior sees agent 1 as its pseudo-human (a robot, or shown as one)."""
+        ``tok`` (B, 2, To, F) the observed tokens, ``world0``/``world1`` (B, To, 22, 3) the agents'
+        observed world poses; ``world1`` None: agent 1 is a robot (or shown as one), which the prior
+        sees as its pseudo-human."""
         if not self.config.scene_prior:
             return None, None
-        if robot_agent:
-            world = torch.stack([world[:, 0], from_frame(self.pseudo_human(tok[:, 1]), origin, rot)], dim=1)
-        return self.scene_prior_tokens(world, origin, rot)
+        if world1 is None:
+            world1 = from_frame(self.pseudo_human(tok[:, 1]), origin, rot)
+        return self.scene_prior_tokens(torch.stack([world0, world1], dim=1), origin, rot)
 
     def forecast_humans(self, obs: Tensor) -> Tensor:
         """Two humans (B, 2, To, 22, 3) world → (B, 2, H, 22, 3) world (the training task)."""
         origin, rot = self.scene_frame(obs[:, 0])
         x = to_frame(obs, origin, rot)
         tok = torch.stack([self.human_tokens(x[:, 0]), self.human_tokens(x[:, 1])], dim=1)
-        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, obs, origin, rot))
+        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, obs[:, 0], obs[:, 1], origin, rot))
         poses = torch.stack([self.human_pose(pred[:, i], ref[:, i]) for i in (0, 1)], dim=1)
         return from_frame(poses, origin, rot), pred
 
@@ -350,8 +351,7 @@ class SharedForecaster(nn.Module):
         f3 = torch.stack([robot_forward[..., 0], torch.zeros_like(robot_forward[..., 0]), robot_forward[..., 1]], -1)
         f3 = torch.einsum("bij,btj->bti", rot, f3)
         tok = torch.stack([self.human_tokens(x), self.robot_tokens(robot, robot_q, root, f3[..., [0, 2]])], dim=1)
-        world = torch.stack([human_obs, human_obs], dim=1)  # agent 1's poses: its pseudo-human (priors_of)
-        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, world, origin, rot, robot_agent=True))
+        pred, ref = self.forecast_tokens(tok, self.priors_of(tok, human_obs, None, origin, rot))
         human = from_frame(self.human_pose(pred[:, 0], ref[:, 0]), origin, rot)
         reading = from_frame(self.human_pose(pred[:, 1], ref[:, 1]), origin, rot)
         return human, self.robot_joints(robot, pred[:, 1]), reading

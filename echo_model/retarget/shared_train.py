@@ -104,8 +104,8 @@ def tokenize(model: SharedForecaster, obs: torch.Tensor, fut: torch.Tensor, fut_
         tok_o = tok(xo)
         part = (tok_o, tok(xf), xf)
         if model.config.scene_prior:
-            part += (torch.stack(model.priors_of(tok_o, o, origin, rot), 1),
-                     torch.stack(model.priors_of(tok_o, o, origin, rot, robot_agent=True), 1))
+            part += (torch.stack(model.priors_of(tok_o, o[:, 0], o[:, 1], origin, rot), 1),
+                     torch.stack(model.priors_of(tok_o, o[:, 0], None, origin, rot), 1))  # person 1 as a robot
         parts.append(part)
     cat = [torch.cat(x) for x in zip(*parts)]
     return TokenWindows(*cat[:3], fut_valid, *cat[3:])

@@ -456,7 +456,8 @@ def register(app: typer.Typer) -> None:
         model = meta = None
         for robot in [r.strip() for r in robots.split(",") if r.strip()]:
             rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
-            model, meta = st.load(shared, rt_.model)
+            if model is None:  # one shared space holds every robot: load the forecaster once
+                model, meta = st.load(shared, rt_.model)
             model.config = dataclasses.replace(model.config, change_gate=None)
             ungated[robot] = evaluate_hri(rt_, model, data, fc, stride=stride)
             for g in grid:
