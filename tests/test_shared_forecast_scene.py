@@ -171,8 +171,18 @@ def test_choose_gate_applies_the_rule():
     }
     # (0, 1) loses robot b at 0.2 s; (6, 1) misses the JPE limit (280 > 275); of the rest, equal limbs: the
     # smaller w, then the smaller K
-    assert choose_gate(ungated, gated) == (6, 0.5)
-    assert choose_gate(ungated, {g: gated[g] for g in ((0, 1.0), (6, 1.0))}) is None
+    assert choose_gate([(ungated, gated)]) == (6, 0.5)
+    assert choose_gate([(ungated, {g: gated[g] for g in ((0, 1.0), (6, 1.0))})]) is None
+    # a second held-out set where (6, 0.5) loses robot a at the last horizon: it is out although it wins
+    # the first set alone; of what holds on both, the smaller w
+    fold = {g: {r: run(v["limb_direction_error_deg"], v["human_jpe_mm"]) for r, v in per.items()} for g, per in gated.items()}
+    fold[(6, 0.5)]["a"] = run([10.0, 15.0, 20.5], [60.0, 125.0, 250.0])
+    assert choose_gate([(ungated, gated), (ungated, fold)]) == (15, 0.5)
+    # rounding apart (1e-4 deg) is a tie; a hundredth of a degree is a loss
+    tie = {g: {r: run([10.0001, 15.0, 19.0], [60.0, 125.0, 250.0]) for r in ("a", "b")} for g in ((6, 0.5),)}
+    assert choose_gate([(ungated, tie)]) == (6, 0.5)
+    tie[(6, 0.5)]["b"] = run([10.01, 15.0, 19.0], [60.0, 125.0, 250.0])
+    assert choose_gate([(ungated, tie)]) is None
 
 
 def test_cli_seed_fixes_the_whole_run(tmp_path):
@@ -217,14 +227,20 @@ def test_cli_gate_writes_the_chosen_gate_or_says_none_qualifies(tmp_path):
     r = runner.invoke(app, ["hri", "train", "--out", str(trunk), "--data", data, "--steps", "2", "--batch", "4",
                             "--d-model", "16", "--human-residual", "--scene-prior"])
     assert r.exit_code == 0, r.output
+    other = "synthetic?n=2&seed=4&duration=2.5"  # a fold: its own dyads, scored with its own trunk
     r = runner.invoke(app, ["hri", "gate", "--shared", str(trunk), "--out", str(out), "--data", data, "--robots", "jvrc1",
-                            "--knees", "0,6", "--weights", "0,1", "--stride", "8"])
+                            "--knees", "0,6", "--weights", "0,1", "--stride", "8", "--fold", f"{trunk}={other}"])
     assert r.exit_code in (0, 1), r.output
-    assert r.output.count("K=") >= 4  # every candidate of the grid was scored
+    assert r.output.count("K=") >= 8  # every candidate of the grid was scored, on both sets
+    bad = tmp_path / "bad.pt"
+    assert runner.invoke(app, ["hri", "gate", "--shared", str(trunk), "--out", str(bad), "--fold", "no-equals-sign"]
+                         ).exit_code == 2 and not bad.exists()
     if r.exit_code == 1:
         assert "no gate meets the rule" in r.output and not out.exists()
         return
     model, meta = st.load(out, ck.load(None)[0])
     chosen = tuple(meta["gate"]["chosen"])
     assert model.config.change_gate == chosen and chosen in {(0, 0.0), (0, 1.0), (6, 0.0), (6, 1.0)}
-    assert len(json.loads(out.with_suffix(".json").read_text())["gate"]["candidates"]) == 4
+    record = json.loads(out.with_suffix(".json").read_text())["gate"]
+    assert len(record["candidates"]) == 4 and [f["data"] for f in record["folds"]] == [other]
+    assert len(record["folds"][0]["candidates"]) == 4 and "--fold" in record["command"]

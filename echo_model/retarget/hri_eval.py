@@ -130,30 +130,37 @@ def evaluate_hri(retargeter: Retargeter, shared: SharedForecaster, spec: str, fo
             "both_humans_seen": refs}
 
 
-GATE_RULE = ("a gate qualifies when, on every robot and at every horizon, `shared`'s limb direction error is at "
-             "most `forecast_then_retarget`'s and its person-0 JPE at most 1.1 x the shipped ECHO's with both humans "
-             "seen; of those, the lowest limb direction error at the longest horizon (mean over robots) wins, ties to "
-             "the smaller weight, then the smaller K")
+#: Where the gate keeps none of the trunk's change both methods forecast the same, through two code
+#: paths (tokens vs retargeter) that round apart by ~1e-4 deg; a difference below this is a tie.
+TIE_DEG = 1e-3
+GATE_RULE = ("a gate qualifies when, on every held-out set (val with the trained trunk; each fold's dyads with "
+             "the same recipe trained without them), on every robot and at every horizon, `shared`'s limb direction "
+             "error is at most `forecast_then_retarget`'s (+0.001 deg: rounding) and its person-0 JPE at most 1.1 x "
+             "the shipped ECHO's with both humans seen; of those, the lowest limb direction error at the longest "
+             "horizon (mean over sets and robots) wins, ties to the smaller weight, then the smaller K")
 
 
-def choose_gate(ungated: dict[str, dict], gated: dict[tuple[int, float], dict[str, dict]]) -> tuple[int, float] | None:
+def choose_gate(sets: list[tuple[dict[str, dict], dict[tuple[int, float], dict[str, dict]]]]) -> tuple[int, float] | None:
     """The change gate :data:`GATE_RULE` picks, or None where no candidate qualifies.
 
-    ``ungated``: per robot, the ``hri eval`` result with ``forecast_then_retarget`` and the
-    ``both_humans_seen`` ECHO reference; ``gated``: per candidate gate, per robot, its ``shared`` method."""
-    def qualifies(per_robot: dict[str, dict]) -> bool:
+    Per held-out set, ``(ungated, gated)``: ``ungated``, per robot, the ``hri eval`` result with
+    ``forecast_then_retarget`` and the ``both_humans_seen`` ECHO reference; ``gated``, per candidate
+    gate, per robot, its ``shared`` method. Why several sets: one val actor pair is a few dozen
+    windows, too few to tell a change that transfers from one that fits that pair."""
+    def qualifies(ungated: dict[str, dict], per_robot: dict[str, dict]) -> bool:
         for robot, shared in per_robot.items():
             ftr = ungated[robot]["methods"]["forecast_then_retarget"]
             echo = ungated[robot]["both_humans_seen"]["echo"]["human_jpe_mm"]
-            if any(s > f for s, f in zip(shared["limb_direction_error_deg"], ftr["limb_direction_error_deg"])):
+            if any(s > f + TIE_DEG for s, f in zip(shared["limb_direction_error_deg"], ftr["limb_direction_error_deg"])):
                 return False
             if any(s > 1.1 * e for s, e in zip(shared["human_jpe_mm"], echo)):
                 return False
         return True
 
     def score(gate: tuple[int, float]) -> tuple[float, float, int]:
-        runs = gated[gate].values()
+        runs = [r for _, gated in sets for r in gated[gate].values()]
         return sum(r["limb_direction_error_deg"][-1] for r in runs) / len(runs), gate[1], gate[0]
 
-    ok = [g for g, per_robot in gated.items() if qualifies(per_robot)]
+    grid = sets[0][1].keys()
+    ok = [g for g in grid if all(qualifies(ungated, gated[g]) for ungated, gated in sets)]
     return min(ok, key=score) if ok else None

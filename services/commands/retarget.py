@@ -426,6 +426,8 @@ def register(app: typer.Typer) -> None:
         shared: Path = typer.Option(..., "--shared", help="Trained shared-space ECHO (from `hri train`)."),
         out: Path = typer.Option(..., "--out", help="The same weights with the chosen gate (.pt); a .json beside it."),
         data: str = typer.Option("sbu?split=val", "--data", help="Held-out dyads the gate is chosen on (never test)."),
+        fold: list[str] = typer.Option([], "--fold", help="CKPT=SPEC: the same recipe trained without the dyads of "
+                                       "SPEC, scored on them too (repeat; the rule must hold on every set)."),
         robots: str = typer.Option("tiago_dual,jvrc1", "--robots", help="Robots the rule must hold for, comma-separated."),
         knees: str = typer.Option("0,6,15", "--knees", help="Candidate K: forecast frames with none of the trunk's change."),
         weights: str = typer.Option("0.25,0.5,0.75,1", "--weights", help="Candidate w: the change's weight at the last frame."),
@@ -434,8 +436,8 @@ def register(app: typer.Typer) -> None:
         stride: int = typer.Option(1, "--stride", min=1),
         robot_path: Optional[str] = typer.Option(None, "--robot-path", help="URDF file or folder searched first."),
     ) -> None:
-        """Choose how much of the trained trunk's change to keep per forecast frame, on val (a scene-prior model
-        starts from the frozen ECHO's forecast; the change is what training added to it)."""
+        """Choose how much of the trained trunk's change to keep per forecast frame, on val and on cross-validation
+        folds (a scene-prior model starts from the frozen ECHO's forecast; the change is what training added to it)."""
         import dataclasses
 
         import torch
@@ -450,44 +452,61 @@ def register(app: typer.Typer) -> None:
             grid = [(int(k), float(w)) for k in knees.split(",") for w in weights.split(",")]
         except ValueError as exc:
             raise typer.BadParameter(f"--knees/--weights: comma-separated numbers ({exc})") from None
-        fc = Forecaster.load(echo)
-        ungated: dict[str, dict] = {}
-        gated: dict[tuple[int, float], dict[str, dict]] = {g: {} for g in grid}
-        model = meta = None
-        for robot in [r.strip() for r in robots.split(",") if r.strip()]:
-            rt_ = Retargeter.load(checkpoint, robot=robot, robot_path=robot_path)
-            if model is None:  # one shared space holds every robot: load the forecaster once
-                model, meta = st.load(shared, rt_.model)
-            model.config = dataclasses.replace(model.config, change_gate=None)
-            ungated[robot] = evaluate_hri(rt_, model, data, fc, stride=stride)
-            for g in grid:
-                model.config = dataclasses.replace(model.config, change_gate=g)
-                gated[g][robot] = evaluate_hri(rt_, model, data, None, stride=stride)["methods"]["shared"]
-        if model is None:
+        sets_spec = [(shared, data)]
+        for f in fold:
+            ckpt, sep, spec = f.partition("=")
+            if not sep or not ckpt or not spec:
+                raise typer.BadParameter(f"{f!r}: expected CKPT=SPEC", param_hint="--fold")
+            sets_spec.append((Path(ckpt), spec))
+        names = [r.strip() for r in robots.split(",") if r.strip()]
+        if not names:
             raise typer.BadParameter("no robot named", param_hint="--robots")
-        chosen = choose_gate(ungated, gated)
-        rows = [{"gate": list(g), **{r: {k: m[k] for k in ("limb_direction_error_deg", "human_jpe_mm")}
-                                     for r, m in per.items()}} for g, per in gated.items()]
-        for row in rows:
-            typer.echo(f"  K={row['gate'][0]:<3} w={row['gate'][1]:<5} " + "  ".join(
-                f"{r} limb {row[r]['limb_direction_error_deg']} jpe {row[r]['human_jpe_mm']}" for r in ungated))
-        for r, res in ungated.items():
-            f = res["methods"]["forecast_then_retarget"]
-            typer.echo(f"  {r} forecast_then_retarget limb {f['limb_direction_error_deg']}  ungated shared limb "
-                       f"{res['methods']['shared']['limb_direction_error_deg']}  echo jpe "
-                       f"{res['both_humans_seen']['echo']['human_jpe_mm']}")
+        fc = Forecaster.load(echo)
+        retargeters = {r: Retargeter.load(checkpoint, robot=r, robot_path=robot_path) for r in names}
+        space = next(iter(retargeters.values())).model  # one shared space holds every robot
+        sets, records = [], []
+        for i, (path, spec) in enumerate(sets_spec):
+            model, meta_ = st.load(path, space)
+            ungated: dict[str, dict] = {}
+            gated: dict[tuple[int, float], dict[str, dict]] = {g: {} for g in grid}
+            for robot, rt_ in retargeters.items():
+                model.config = dataclasses.replace(model.config, change_gate=None)
+                ungated[robot] = evaluate_hri(rt_, model, spec, fc, stride=stride)
+                for g in grid:
+                    model.config = dataclasses.replace(model.config, change_gate=g)
+                    gated[g][robot] = evaluate_hri(rt_, model, spec, None, stride=stride)["methods"]["shared"]
+            sets.append((ungated, gated))
+            rows = [{"gate": list(g), **{r: {k: m[k] for k in ("limb_direction_error_deg", "human_jpe_mm")}
+                                         for r, m in per.items()}} for g, per in gated.items()]
+            typer.echo(f"{spec} ({path}):")
+            for row in rows:
+                typer.echo(f"  K={row['gate'][0]:<3} w={row['gate'][1]:<5} " + "  ".join(
+                    f"{r} limb {row[r]['limb_direction_error_deg']} jpe {row[r]['human_jpe_mm']}" for r in ungated))
+            for r, res in ungated.items():
+                f_ = res["methods"]["forecast_then_retarget"]
+                typer.echo(f"  {r} forecast_then_retarget limb {f_['limb_direction_error_deg']}  ungated shared limb "
+                           f"{res['methods']['shared']['limb_direction_error_deg']}  echo jpe "
+                           f"{res['both_humans_seen']['echo']['human_jpe_mm']}")
+            records.append({"data": spec, "shared": str(path), "candidates": rows,
+                            "reference": {r: {"forecast_then_retarget": res["methods"]["forecast_then_retarget"],
+                                              "ungated_shared": res["methods"]["shared"],
+                                              "both_humans_seen": res["both_humans_seen"]} for r, res in ungated.items()}})
+            if i == 0:
+                main_model, meta = model, meta_
+        chosen = choose_gate(sets)
         if chosen is None:
-            typer.echo(f"error: no gate meets the rule on {data} ({GATE_RULE}); nothing written", err=True)
+            typer.echo(f"error: no gate meets the rule on {', '.join(s for _, s in sets_spec)} ({GATE_RULE}); "
+                       "nothing written", err=True)
             raise typer.Exit(1)
-        model.config = dataclasses.replace(model.config, change_gate=chosen)
-        record = {"rule": GATE_RULE, "data": data, "chosen": list(chosen), "candidates": rows,
-                  "reference": {r: {"forecast_then_retarget": res["methods"]["forecast_then_retarget"],
-                                    "ungated_shared": res["methods"]["shared"],
-                                    "both_humans_seen": res["both_humans_seen"]} for r, res in ungated.items()},
-                  "command": " ".join(shlex.quote(a) for a in ["echo-hri", "hri", "gate", "--shared", str(shared), "--out",
-                                                               str(out), "--data", data, "--robots", robots,
-                                                               "--knees", knees, "--weights", weights])}
-        st.save(out, model, {**meta, "gate": record})
+        main_model.config = dataclasses.replace(main_model.config, change_gate=chosen)
+        argv = ["echo-hri", "hri", "gate", "--shared", str(shared), "--out", str(out), "--data", data]
+        for f in fold:
+            argv += ["--fold", f]
+        argv += ["--robots", robots, "--knees", knees, "--weights", weights]
+        record = {"rule": GATE_RULE, "data": data, "chosen": list(chosen), "candidates": records[0]["candidates"],
+                  "reference": records[0]["reference"], "folds": records[1:],
+                  "command": " ".join(shlex.quote(a) for a in argv)}
+        st.save(out, main_model, {**meta, "gate": record})
         _write_json(out.with_suffix(".json"), {**meta, "gate": record})
         typer.echo(f"wrote {out}: change gate K={chosen[0]} w={chosen[1]}")
 
