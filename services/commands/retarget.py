@@ -430,7 +430,7 @@ def register(app: typer.Typer) -> None:
                                        "SPEC, scored on them too (repeat; the rule must hold on every set)."),
         robots: str = typer.Option("tiago_dual,jvrc1", "--robots", help="Robots the rule must hold for, comma-separated."),
         knees: str = typer.Option("0,6,15", "--knees", help="Candidate K: forecast frames with none of the trunk's change."),
-        weights: str = typer.Option("0.25,0.5,0.75,1", "--weights", help="Candidate w: the change's weight at the last frame."),
+        weights: str = typer.Option("0.1,0.25,0.5,0.75,1", "--weights", help="Candidate w: the change's weight at the last frame."),
         checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Shared space (default: shipped)."),
         echo: Optional[str] = typer.Option(None, "--echo", help="xyz ECHO for forecast_then_retarget (default: shipped)."),
         stride: int = typer.Option(1, "--stride", min=1),
@@ -487,7 +487,9 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"  {r} forecast_then_retarget limb {f_['limb_direction_error_deg']}  ungated shared limb "
                            f"{res['methods']['shared']['limb_direction_error_deg']}  echo jpe "
                            f"{res['both_humans_seen']['echo']['human_jpe_mm']}")
-            records.append({"data": spec, "shared": str(path), "candidates": rows,
+            first = next(iter(ungated.values()))
+            records.append({"data": spec, "shared": str(path), "windows": first["windows"],
+                            "horizons_s": first["horizons_s"], "candidates": rows,
                             "reference": {r: {"forecast_then_retarget": res["methods"]["forecast_then_retarget"],
                                               "ungated_shared": res["methods"]["shared"],
                                               "both_humans_seen": res["both_humans_seen"]} for r, res in ungated.items()}})
@@ -503,8 +505,7 @@ def register(app: typer.Typer) -> None:
         for f in fold:
             argv += ["--fold", f]
         argv += ["--robots", robots, "--knees", knees, "--weights", weights]
-        record = {"rule": GATE_RULE, "data": data, "chosen": list(chosen), "candidates": records[0]["candidates"],
-                  "reference": records[0]["reference"], "folds": records[1:],
+        record = {"rule": GATE_RULE, "data": data, "chosen": list(chosen), **records[0], "folds": records[1:],
                   "command": " ".join(shlex.quote(a) for a in argv)}
         st.save(out, main_model, {**meta, "gate": record})
         _write_json(out.with_suffix(".json"), {**meta, "gate": record})
