@@ -14,9 +14,9 @@ services:
   ingest:   {source: "synthetic?n=24&seed=7&duration=6", rate_hz: 30}
   # hri: retarget (default): a retarget service turns p1's forecast into the robot's target (one
   # polish step on the network's joint angles). The alternative `hri: shared` (the forecast worker
-  # makes the targets, no retarget service) equals it on TIAGo++'s limb directions at 0.2 s and is
-  # worse at 0.5 and 1.0 s (SBU test, 20.4 / 24.8 vs 20.1 / 23.7 deg), and capture -> command takes
-  # longer here (p50 12 vs 5 ms, bench/pipeline_bench.py --hri), so the demo retargets; docs/robots.md.
+  # makes the targets, no retarget service) is as accurate on TIAGo++'s limb directions (SBU test,
+  # 20.06 / 23.60 vs 20.07 / 23.73 deg at 0.5 / 1.0 s) but capture -> command takes twice as long
+  # here (p50 12.5 vs 5.7 ms, bench/pipeline_bench.py --hri), so the demo retargets; docs/robots.md.
   forecast: {checkpoint: default, device: cpu}
   retarget: {checkpoint: default}
   smooth:   {rate_hz: 200, stale_after_ms: 300}
