@@ -3,13 +3,14 @@
 Part 1 — one dyad at 30 Hz, every service its own process (router, ingest, forecast, retarget,
 smooth when installed) on this host: latency from a frame's capture to the first message of each
 stage that uses it (forecast, target, smoothed command), measured at a bench subscriber with the
-host clock. In the same run a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
-receives it, peer-to-peer, its callback on zenoh's receiving thread as the services' are) gives
-the floor (``bare_zenoh_hop_handoff``: the same samples at a subscriber with zenoh-python's default
-hand-off to a Python thread, what the services used before), and the *in-process chain* runs the same stages as plain
-function calls in this process (scheduler → forecaster → retargeter → smoother → JointCommand, the
-services' own code and models, no zenoh, no codec) at 30 Hz: ``capture_to_command`` / that is the
-price of distribution.
+host clock. In the same run, right after that window (the services still up, so the two runs never
+load the cores at once), a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
+receives it, peer-to-peer, its callback on zenoh's receiving thread as the services' are) gives the
+floor (``bare_zenoh_hop_handoff``: the same samples at a subscriber with zenoh-python's default
+hand-off to a Python thread, what the services used before), and then the *in-process chain* runs
+the same stages as plain function calls in this process (scheduler → forecaster → retargeter →
+smoother → JointCommand, the services' own code and models, no zenoh, no codec) at 30 Hz:
+``capture_to_command`` / that is the price of distribution.
 
 Part 2 — N concurrent two-person scenes at 30 Hz into one forecast worker: capture→forecast p99 and
 the forecast rate per N. "Keeps up" = every scene forecast at ≥ 95 % of 30 Hz and p99 below one
@@ -194,6 +195,7 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     endpoint = f"tcp/127.0.0.1:{port}"
     session = peer(endpoint)
     first: dict[str, dict[int, int]] = {"skeleton": {}, "forecast": {}, "target": {}, "command": {}}
+    timings: dict[int, dict[str, float]] = {}  # the forecast worker's own split of each forecast
     lock = threading.Lock()
 
     def on(sample: Any) -> None:
@@ -203,6 +205,8 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         msg = decode(MESSAGE_FOR_KIND[kind], sample.payload.to_bytes())
         cap = msg.capture_time_ns if kind == "skeleton" else msg.input_capture_time_ns
         with lock:
+            if cap not in first[kind] and kind == "forecast":
+                timings[cap] = dict(msg.timings_ms)
             first[kind].setdefault(cap, t)
 
     subs = [session.declare_subscriber(k, direct(on)) for k in
@@ -212,13 +216,16 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         wait_health(session, ns, set(services), 120)
         time.sleep(2.0)  # warm-up: first inferences, routes
         with lock:
-            for d in first.values():
+            for d in (*first.values(), timings):
                 d.clear()
-        hop_thread, hop_out = run_hop(endpoint, args.seconds, tmp)
         time.sleep(args.seconds)
-        hop_thread.join(60)
         with lock:
             snap = {k: dict(v) for k, v in first.items()}
+            split = {c: timings[c] for c in snap["forecast"] if c in timings}
+        # the floor after the window, the services still running: its two processes must not load the
+        # 2 cores the pipeline is measured on (the in-process chain, below, also runs alone)
+        hop_thread, hop_out = run_hop(endpoint, args.seconds, tmp)
+        hop_thread.join(60)
     finally:
         for s in subs:
             s.undeclare()
@@ -230,6 +237,8 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         res[f"capture_to_{kind}"] = summary([(t - c) / 1e6 for c, t in snap[kind].items()])
     for a, b in (("forecast", "target"), ("target", "command")):  # one service's share, per input
         res[f"{a}_to_{b}"] = summary([(t - snap[a][c]) / 1e6 for c, t in snap[b].items() if c in snap[a]])
+    # capture → the worker starts its batch (ingest, hop, the other person's frame) and the model call
+    res["forecast_worker"] = {k: summary([t[k] for t in split.values() if k in t]) for k in ("wait", "inference")}
     res["inputs"] = len(snap["skeleton"])
     hops = json.loads(hop_out.read_text()) if hop_out.exists() else {}
     res["bare_zenoh_hop"] = summary(hops.get("direct", []))
@@ -468,6 +477,8 @@ def print_part1(p1: dict) -> None:
     for k in ("forecast_to_target", "target_to_command"):
         s = p1[k]
         print(f"  {k:<20} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6}")
+    for name, st in p1["forecast_worker"].items():
+        print(f"  forecast worker {name:<6} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
     for name, st in p1["in_process_chain"]["stages"].items():
         print(f"  in-process {name:<11} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
     price = distribution_price(p1)
