@@ -235,6 +235,11 @@ def test_cli_gate_writes_the_chosen_gate_or_says_none_qualifies(tmp_path):
     bad = tmp_path / "bad.pt"
     assert runner.invoke(app, ["hri", "gate", "--shared", str(trunk), "--out", str(bad), "--fold", "no-equals-sign"]
                          ).exit_code == 2 and not bad.exists()
+    # a missing fold checkpoint is named before any set is scored
+    missing = runner.invoke(app, ["hri", "gate", "--shared", str(trunk), "--out", str(bad), "--data", data, "--robots",
+                                  "jvrc1", "--fold", f"{tmp_path / 'absent.pt'}={other}"])
+    assert missing.exit_code != 0 and "absent.pt" in str(missing.exception) and "K=" not in missing.output
+    assert not bad.exists()
     if r.exit_code == 1:
         assert "no gate meets the rule" in r.output and not out.exists()
         return

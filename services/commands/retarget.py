@@ -464,9 +464,9 @@ def register(app: typer.Typer) -> None:
         fc = Forecaster.load(echo)
         retargeters = {r: Retargeter.load(checkpoint, robot=r, robot_path=robot_path) for r in names}
         space = next(iter(retargeters.values())).model  # one shared space holds every robot
+        loaded = [st.load(path, space) for path, _ in sets_spec]  # every checkpoint before minutes of scoring
         sets, records = [], []
-        for i, (path, spec) in enumerate(sets_spec):
-            model, meta_ = st.load(path, space)
+        for i, ((path, spec), (model, meta_)) in enumerate(zip(sets_spec, loaded)):
             ungated: dict[str, dict] = {}
             gated: dict[tuple[int, float], dict[str, dict]] = {g: {} for g in grid}
             for robot, rt_ in retargeters.items():
