@@ -145,8 +145,8 @@ def choose_gate(sets: list[tuple[dict[str, dict], dict[tuple[int, float], dict[s
 
     Per held-out set, ``(ungated, gated)``: ``ungated``, per robot, the ``hri eval`` result with
     ``forecast_then_retarget`` and the ``both_humans_seen`` ECHO reference; ``gated``, per candidate
-    gate, per robot, its ``shared`` method. Why several sets: one val actor pair is a few dozen
-    windows, too few to tell a change that transfers from one that fits that pair."""
+    gate, per robot, its ``shared`` method. Why several sets: one val actor pair (SBU's) cannot tell a
+    change that transfers to other people from one that fits that pair."""
     def qualifies(ungated: dict[str, dict], per_robot: dict[str, dict]) -> bool:
         for robot, shared in per_robot.items():
             ftr = ungated[robot]["methods"]["forecast_then_retarget"]
