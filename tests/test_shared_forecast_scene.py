@@ -249,3 +249,21 @@ def test_cli_gate_writes_the_chosen_gate_or_says_none_qualifies(tmp_path):
     record = json.loads(out.with_suffix(".json").read_text())["gate"]
     assert len(record["candidates"]) == 4 and [f["data"] for f in record["folds"]] == [other]
     assert len(record["folds"][0]["candidates"]) == 4 and "--fold" in record["command"]
+
+
+def test_cli_gate_refuses_test_dyads(tmp_path):
+    """A gate is a choice: `hri gate` refuses a set holding SBU test pairs, before loading any model."""
+    from typer.testing import CliRunner
+
+    from echo_model.data.sbu import TEST_PAIRS, default_dir
+    from services.cli import app
+
+    sbu = default_dir()
+    if not any((sbu / p).is_dir() for p in TEST_PAIRS):
+        pytest.skip(f"SBU test pairs absent under {sbu}")
+    out = tmp_path / "gated.pt"
+    for args in (["--data", "sbu?split=test"], ["--fold", f"{tmp_path / 'absent.pt'}=sbu?pairs=s01s02,s03s04"]):
+        r = CliRunner().invoke(app, ["hri", "gate", "--shared", str(tmp_path / "absent.pt"), "--out", str(out), *args])
+        assert r.exit_code == 2 and "test dyads" in r.output and "s03s04" in r.output, r.output
+        assert not out.exists()
+

@@ -442,6 +442,7 @@ def register(app: typer.Typer) -> None:
 
         import torch
 
+        from echo_model.data.spec import load as load_spec
         from echo_model.forecast.forecaster import Forecaster
         from echo_model.retarget import shared_train as st
         from echo_model.retarget.hri_eval import GATE_RULE, choose_gate, evaluate_hri
@@ -461,6 +462,11 @@ def register(app: typer.Typer) -> None:
         names = [r.strip() for r in robots.split(",") if r.strip()]
         if not names:
             raise typer.BadParameter("no robot named", param_hint="--robots")
+        for _, spec in sets_spec:  # a gate chosen on test would make the test figures a choice
+            test = sorted({s.meta.get("pair", s.name) for s in load_spec(spec) if s.meta.get("split") == "test"})
+            if test:
+                raise typer.BadParameter(f"{spec!r} holds test dyads ({', '.join(test)}); choose on val and "
+                                         "cross-validation folds of the train pairs", param_hint="--data/--fold")
         fc = Forecaster.load(echo)
         retargeters = {r: Retargeter.load(checkpoint, robot=r, robot_path=robot_path) for r in names}
         space = next(iter(retargeters.values())).model  # one shared space holds every robot
