@@ -21,6 +21,8 @@ is seen as the human they are, for the shipped ECHO and for the shared-space ECH
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -74,16 +76,35 @@ def hri_windows(spec: str, horizons_s: list[float] | None, stride: int = 1):
     return w, list(horizons_s), idx
 
 
-def evaluate_hri(retargeter: Retargeter, shared: SharedForecaster, spec: str, forecaster=None,
-                 horizons_s: list[float] | None = None, stride: int = 1, batch: int = 128) -> dict:
-    """The ``hri eval`` JSON for one robot. ``forecaster``: an ECHO :class:`Forecaster` for
-    ``forecast_then_retarget`` (None: that method and its reference are left out)."""
-    robot = retargeter.robot.name
+@dataclass(frozen=True)
+class HriData:
+    """One robot's evaluation windows of one spec: what every scored model shares (``hri gate``
+    scores a grid of gates on the same windows, so they are read and retargeted once)."""
+
+    spec: str
+    windows: Any
+    horizons_s: list[float]
+    idx: list[int]
+    q_obs: np.ndarray  # (N, To, J) the retargeted past of person 1: the robot's past
+    q_true: np.ndarray  # (N, H, J) the retargeted true future of person 1
+
+
+def hri_data(retargeter: Retargeter, spec: str, horizons_s: list[float] | None = None, stride: int = 1) -> HriData:
     w, horizons_s, idx = hri_windows(spec, horizons_s, stride)
+    return HriData(spec, w, horizons_s, idx, _retarget_frames(retargeter, w.obs[:, 1]),
+                   _retarget_frames(retargeter, w.fut[:, 1]))
+
+
+def evaluate_hri(retargeter: Retargeter, shared: SharedForecaster, data: str | HriData, forecaster=None,
+                 horizons_s: list[float] | None = None, stride: int = 1, batch: int = 128) -> dict:
+    """The ``hri eval`` JSON for one robot on a spec (or its :func:`hri_data`, built for this
+    retargeter; ``horizons_s`` and ``stride`` are then its own). ``forecaster``: an ECHO
+    :class:`Forecaster` for ``forecast_then_retarget`` (None: that method and its reference are left out)."""
+    robot = retargeter.robot.name
+    d = hri_data(retargeter, data, horizons_s, stride) if isinstance(data, str) else data
+    w, horizons_s, idx, spec, q_obs, q_true = d.windows, d.horizons_s, d.idx, d.spec, d.q_obs, d.q_true
     h = max(idx) + 1
     obs, fut, fut_valid = w.obs, w.fut, w.fut_valid
-    q_obs = _retarget_frames(retargeter, obs[:, 1])
-    q_true = _retarget_frames(retargeter, fut[:, 1])
     n = len(obs)
     results: dict[str, dict] = {}
     refs: dict[str, dict] = {}

@@ -30,8 +30,8 @@ encoder → human decoder, stood where it stands), exactly as ``forecast_then_re
 Each agent's forecast is turned into tokens, the trunk's output is a change from them, and a pose
 is read back relative to them. With the zero-initialised decoder an untrained model forecasts
 exactly that ECHO, for the human and (through its robot decoder) for the robot. ``change_gate``,
-chosen on val after training (``hri gate``), keeps none of the trunk's change for the first
-frames and ramps it in after. (The earlier ``human_prior``, ECHO's per-person path for the
+chosen after training on val and cross-validation folds (``hri gate``), keeps none of the trunk's
+change for the first frames and ramps it in after. (The earlier ``human_prior``, ECHO's per-person path for the
 human only, was replaced by it: docs/robots.md.)
 """
 
@@ -65,7 +65,7 @@ class SharedForecastConfig(WindowConfig):
     human_residual: bool = False  # xyz pose beside the latent (see the module docstring)
     scene_prior: bool = False  # every agent's forecast corrects the frozen xyz ECHO's of the scene (needs human_residual)
     # None: the trunk's change counts fully (training). (K, w): none of it for the first K forecast
-    # frames, then a linear ramp up to w at the last frame; chosen on val after training (``hri gate``)
+    # frames, then a linear ramp up to w at the last frame; chosen after training (``hri gate``)
     change_gate: tuple[int, float] | None = None
 
     def __post_init__(self) -> None:
@@ -294,9 +294,9 @@ class SharedForecaster(nn.Module):
 
     def forecast_tokens(self, tokens: Tensor, priors: tuple[Tensor | None, Tensor | None] = (None, None)
                         ) -> tuple[Tensor, Tensor]:
-        """(B, 2, To, F) observed tokens and, per agent, its path's tokens (B, H, F) or None (a robot,
-        without ``scene_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
-        (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the path's."""
+        """(B, 2, To, F) observed tokens and, per agent, its scene prior's tokens (B, H, F) or None
+        (without ``scene_prior``) → (forecast tokens (B, 2, H, F), the tokens they are a change from
+        (B, 2, H, F), for :meth:`human_pose`): the last observed token, or the prior's."""
         last = tokens[:, :, -1:]
         h = self.config.horizon
         ref = torch.stack([last[:, i].expand(-1, h, -1) if priors[i] is None else priors[i] for i in (0, 1)], dim=1)

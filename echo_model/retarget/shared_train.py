@@ -33,12 +33,11 @@ from echo_model.forecast.model import to_frame
 from echo_model.forecast.train import augment
 from echo_model.retarget.model import SharedSpace
 from echo_model.retarget.semantics import REQUIRED_JOINTS, canonical_joints, human_segment_directions
+from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
 from protocol.layouts import J
 
-SEGMENT_JOINTS = REQUIRED_JOINTS + (J["neck"], J["head"])  # the measured joints the six segments are made of
-from echo_model.retarget.shared_forecast import SharedForecastConfig, SharedForecaster
-
 log = logging.getLogger("echo_model.retarget.shared_train")
+SEGMENT_JOINTS = REQUIRED_JOINTS + (J["neck"], J["head"])  # the measured joints the six segments are made of
 FORMAT = "echo-hri-shared-forecast/1"
 DEFAULT_SHARED_FORECAST = Path(__file__).resolve().parents[1] / "weights" / "shared_forecast_default.pt"
 

@@ -445,7 +445,7 @@ def register(app: typer.Typer) -> None:
         from echo_model.data.spec import load as load_spec
         from echo_model.forecast.forecaster import Forecaster
         from echo_model.retarget import shared_train as st
-        from echo_model.retarget.hri_eval import GATE_RULE, choose_gate, evaluate_hri
+        from echo_model.retarget.hri_eval import GATE_RULE, choose_gate, evaluate_hri, hri_data
         from echo_model.retarget.retargeter import Retargeter
 
         torch.set_num_threads(1)
@@ -476,11 +476,12 @@ def register(app: typer.Typer) -> None:
             ungated: dict[str, dict] = {}
             gated: dict[tuple[int, float], dict[str, dict]] = {g: {} for g in grid}
             for robot, rt_ in retargeters.items():
+                windows = hri_data(rt_, spec, stride=stride)  # read and retargeted once for the whole grid
                 model.config = dataclasses.replace(model.config, change_gate=None)
-                ungated[robot] = evaluate_hri(rt_, model, spec, fc, stride=stride)
+                ungated[robot] = evaluate_hri(rt_, model, windows, fc)
                 for g in grid:
                     model.config = dataclasses.replace(model.config, change_gate=g)
-                    gated[g][robot] = evaluate_hri(rt_, model, spec, None, stride=stride)["methods"]["shared"]
+                    gated[g][robot] = evaluate_hri(rt_, model, windows, None)["methods"]["shared"]
             sets.append((ungated, gated))
             rows = [{"gate": list(g), **{r: {k: m[k] for k in ("limb_direction_error_deg", "human_jpe_mm")}
                                          for r, m in per.items()}} for g, per in gated.items()]
