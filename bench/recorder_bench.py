@@ -220,7 +220,7 @@ def crash_trial(scenes: int, run_s: float, workdir: Path, chunk_ms: float, seed:
     """
     import zenoh
 
-    from services.recover import recover
+    from echo_model.recording_recover import recover
 
     rng = np.random.default_rng(seed)
     ns = f"crash{uuid.uuid4().hex[:6]}"

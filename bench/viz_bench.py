@@ -118,7 +118,7 @@ def main() -> None:
     from echo_model.viz.render import Renderer, RenderOptions, render
     from echo_model.viz.timeline import load_timeline
     from echo_model.viz.video import VideoWriter
-    from services.foxglove import export_foxglove
+    from echo_model.viz.foxglove import export_foxglove
 
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as d:

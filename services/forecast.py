@@ -24,7 +24,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from services.profile import ForecastConfig, Profile, Scene
-from services.timecheck import DEFAULT_MAX_FUTURE_MS, describe, stamp_problem
+from protocol.timecheck import DEFAULT_MAX_FUTURE_MS, describe, stamp_problem
 
 log = logging.getLogger("echo.forecast")
 MAX_WARNED = 256  # distinct (scene, person, reason, source) warnings logged; later ones only counted

@@ -1,7 +1,7 @@
 """``echo-hri foxglove-bridge``: a live Foxglove WebSocket view of one namespace.
 
 Subscribes to every stream of ``echo/<ns>/**`` and serves, on a Foxglove WebSocket server
-(``foxglove-sdk``), the same topics the export writes (``services.foxglove``): skeletons and
+(``foxglove-sdk``), the same topics the export writes (``echo_model.viz.foxglove``): skeletons and
 forecasts as ``foxglove.SceneUpdate``, the robot as ``/tf`` (FK) + link drawing, joint commands
 as ``foxglove.JointStates``, plus every original message on its own key with its protobuf
 schema. Open Foxglove → "Open connection" → ``ws://HOST:8765``.
@@ -24,7 +24,7 @@ from protocol import keys
 from protocol.codec import MESSAGE_FOR_KIND, decode, schema
 from protocol.errors import ProtocolError
 from protocol.messages import Forecast, Intent, JointCommand, JointTarget, SkeletonFrame
-from services.foxglove import SKELETON_LIFETIME_S, FoxgloveMessages, _fds, _slots, load_figure
+from echo_model.viz.foxglove import SKELETON_LIFETIME_S, FoxgloveMessages, _fds, _slots, load_figure
 
 log = logging.getLogger("echo.foxglove-bridge")
 

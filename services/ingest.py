@@ -184,7 +184,7 @@ def _start_playback(svc: Any, pub: _Publisher, playback: Playback, rate_hz: floa
 def _start_external(svc: Any, pub: _Publisher, scenes: list[Scene]) -> None:
     from protocol import keys
     from protocol.errors import ProtocolError
-    from services.timecheck import describe, stamp_problem
+    from protocol.timecheck import describe, stamp_problem
 
     wanted = {(s.id, p) for s in scenes for p in s.persons}
     warned: set[tuple[str, ...]] = set()

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from services.profile import Profile, RetargetConfig, RobotSection
-from services.timecheck import describe, stamp_problem
+from protocol.timecheck import describe, stamp_problem
 
 log = logging.getLogger("echo.retarget")
 STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robot now

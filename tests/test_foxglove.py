@@ -15,7 +15,7 @@ from viz_recording_util import SCENE, write_demo_recording  # noqa: E402
 
 from protocol.codec import decode_key  # noqa: E402
 from protocol.layouts import INTERGEN22_BONES, J  # noqa: E402
-from services.foxglove import Y_UP_TO_Z_UP, _quat, export_foxglove  # noqa: E402
+from echo_model.viz.foxglove import Y_UP_TO_Z_UP, _quat, export_foxglove  # noqa: E402
 
 
 def _read(path):

@@ -15,7 +15,7 @@ import pytest
 from helpers import spawn_service, wait_until, write_profile
 from services.forecast import RESYNC_AFTER, Scheduler
 from services.profile import Scene
-from services.timecheck import stamp_problem
+from protocol.timecheck import stamp_problem
 
 MS = 1_000_000
 DAY_NS = 86_400 * 10**9

@@ -20,7 +20,7 @@ from echo_model.recording_io import read_all  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.codec import decode, decode_key, encode  # noqa: E402
 from protocol.messages import Intent, ServiceStats  # noqa: E402
-from services.recover import recover  # noqa: E402
+from echo_model.recording_recover import recover  # noqa: E402
 from tests.recording_util import (  # noqa: E402
     DT_NS, REPO, forecast, free_port, peer_session, pose, skeleton, start_module, wait_file, wait_matching, write_profile,
 )

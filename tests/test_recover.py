@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 
 from echo_model.recording_io import RecordingError, read_all
 from protocol.codec import decode_key
-from services.recover import recover
+from echo_model.recording_recover import recover
 from tests.recording_util import REPO, pose, skeleton, write_recording
 
 NS, T0 = "rc", 1_700_000_000_000_000_000

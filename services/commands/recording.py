@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
         """List recordings: duration, topics, message counts, missing messages and gaps."""
         import json
 
-        from services.recordings import find_recordings, format_table, summarize
+        from echo_model.recording_summary import find_recordings, format_table, summarize
 
         files = find_recordings(list(paths or [Path("recordings")]))
         if not files:
@@ -98,7 +98,7 @@ def register(app: typer.Typer) -> None:
         """Rewrite everything readable from a broken MCAP into a valid indexed file; say what was lost."""
         from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
-        from services.recover import recover as do_recover
+        from echo_model.recording_recover import recover as do_recover
 
         try:
             result = do_recover(broken, fixed, progress=Progress(quiet=quiet))

@@ -91,7 +91,7 @@ def register(app: typer.Typer) -> None:
         from echo_model.progress import Progress
         from echo_model.recording_io import RecordingError
         from echo_model.viz.timeline import TimelineError
-        from services.foxglove import export_foxglove as export
+        from echo_model.viz.foxglove import export_foxglove as export
 
         torch.set_num_threads(1)
         try:

@@ -17,7 +17,7 @@ from mcap.writer import CompressionType, Writer
 
 from echo_model.recording_io import PROFILE, RecordingContents, RecordingError, ScanReport, scan
 
-log = logging.getLogger("services.recover")
+log = logging.getLogger("echo_model.recording_recover")
 
 RECOVER_METADATA = "echo-hri.recover"
 

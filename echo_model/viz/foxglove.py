@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-log = logging.getLogger("services.foxglove")
+log = logging.getLogger("echo_model.viz.foxglove")
 
 WORLD = "world"
 SKELETON_LIFETIME_S = 0.5  # an entity not refreshed for this long disappears (person lost)
