@@ -7,7 +7,10 @@ host clock. In the same run, right after that window (the services still up, so 
 load the cores at once), a bare zenoh hop (one process publishes a timestamp at 30 Hz, another
 receives it, peer-to-peer, its callback on zenoh's receiving thread as the services' are) gives the
 floor (``bare_zenoh_hop_handoff``: the same samples at a subscriber with zenoh-python's default
-hand-off to a Python thread, what the services used before), and then the *in-process chain* runs
+hand-off to a Python thread, what the services used before), then ``relay_floor``: the pipeline's
+four process boundaries with stages that do nothing (a 30 Hz sender, three relay processes that put
+each sample on again, as many bytes as the real stage sends, and a receiver: what distribution costs
+before any stage does work), and then the *in-process chain* runs
 the same stages as plain function calls in this process (scheduler → forecaster → retargeter →
 smoother → JointCommand, the services' own code and models, no zenoh, no codec) at 30 Hz:
 ``capture_to_command`` / that is the price of distribution.
@@ -116,6 +119,9 @@ def wait_health(session: Any, ns: str, names: set[str], timeout: float) -> None:
 
 
 HOP_KEY = "echo/bench_hop/{}/ping"
+# The bytes each process boundary of part 1 carries (SkeletonFrame, Forecast of a dyad, JointTarget,
+# JointCommand of TIAGo++), for the relay floor.
+RELAY_SIZES = (333, 23838, 3100, 330)
 
 
 def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
@@ -126,7 +132,11 @@ def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
     lat: dict[str, list[float]] = {"direct": [], "handoff": []}
 
     def record(kind: str) -> Any:
-        return lambda smp: lat[kind].append((time.time_ns() - int(smp.payload.to_bytes())) / 1e6)
+        def on(smp: Any) -> None:
+            sent = int(smp.payload.to_bytes())  # 0: a sample linking a relay chain, not measured
+            if sent:
+                lat[kind].append((time.time_ns() - sent) / 1e6)
+        return on
 
     subs = [s.declare_subscriber(key, direct(record("direct"))), s.declare_subscriber(key, record("handoff"))]
     Path(out + ".ready").write_text("1")
@@ -137,28 +147,58 @@ def hop_receiver(endpoint: str, key: str, seconds: float, out: str) -> None:
     Path(out).write_text(json.dumps(lat))
 
 
-def run_hop(endpoint: str, seconds: float, tmp: Path) -> tuple[threading.Thread, Path]:
-    key = HOP_KEY.format(uuid.uuid4().hex[:8])
-    out = tmp / "hop.json"
-    proc = subprocess.Popen([sys.executable, __file__, "--hop-receiver", endpoint, key, str(seconds + 2), str(out)],
-                            cwd=REPO)
+def relay(endpoint: str, key_in: str, key_out: str, size: int, seconds: float, ready: str) -> None:
+    """Child process: a stage that does nothing: every sample of ``key_in`` is put again on
+    ``key_out`` as ``size`` bytes (its send stamp kept in front), from zenoh's receiving thread."""
+    s = peer(endpoint)
+    pub = s.declare_publisher(key_out)
+    sub = s.declare_subscriber(key_in, direct(lambda smp: pub.put(smp.payload.to_bytes().split()[0].ljust(size))))
+    Path(ready).write_text("1")
+    time.sleep(seconds)
+    sub.undeclare()
+    s.close()
+
+
+def run_hop(endpoint: str, seconds: float, tmp: Path, relays: tuple[int, ...] = ()) -> tuple[threading.Thread, Path]:
+    """A 30 Hz sender to a ``hop_receiver``, through one no-op ``relay`` process per size in
+    ``relays`` (each carrying that many bytes on): the floor of a chain of that many stages."""
+    tag = uuid.uuid4().hex[:8]
+    keys = [HOP_KEY.format(f"{tag}_{i}") for i in range(len(relays) + 1)]
+    out = tmp / f"hop{len(relays)}.json"
+    ready = [Path(f"{out}.ready")] + [tmp / f"relay{tag}_{i}.ready" for i in range(len(relays))]
+    procs = [subprocess.Popen([sys.executable, __file__, "--hop-receiver", endpoint, keys[-1], str(seconds + 2), str(out)],
+                              cwd=REPO)]
+    procs += [subprocess.Popen([sys.executable, __file__, "--relay", endpoint, keys[i], keys[i + 1], str(size),
+                                str(seconds + 2), str(ready[i + 1])], cwd=REPO) for i, size in enumerate(relays)]
+    first_size = RELAY_SIZES[0] if relays else 0
 
     def sender() -> None:
         s = peer(endpoint)
-        pub = s.declare_publisher(key)
+        pub = s.declare_publisher(keys[0])
         deadline = time.monotonic() + 30
-        while not Path(str(out) + ".ready").exists() and time.monotonic() < deadline:
+        while not all(r.exists() for r in ready) and time.monotonic() < deadline:
             time.sleep(0.05)
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
+        if relays:  # the chain is linked once a sample went all the way (stamp 0: not recorded)
+            got = threading.Event()
+            probe = s.declare_subscriber(keys[-1], lambda _: got.set())
+            while not got.is_set() and time.monotonic() < deadline:
+                pub.put(b"0".ljust(first_size))
+                got.wait(0.05)
+            probe.undeclare()
+            for _ in range(30):  # and one second more, so no route is still being set up when measuring
+                pub.put(b"0".ljust(first_size))
+                time.sleep(1 / 30)
         t_end = time.monotonic() + seconds
         nxt = time.monotonic()
         while time.monotonic() < t_end:
-            pub.put(str(time.time_ns()).encode())
+            pub.put(str(time.time_ns()).encode().ljust(first_size))
             nxt += 1 / 30
             time.sleep(max(0.0, nxt - time.monotonic()))
         s.close()
-        proc.wait(30)
+        for p in procs:
+            p.wait(30)
 
     th = threading.Thread(target=sender, daemon=True)
     th.start()
@@ -226,6 +266,9 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         # 2 cores the pipeline is measured on (the in-process chain, below, also runs alone)
         hop_thread, hop_out = run_hop(endpoint, args.seconds, tmp)
         hop_thread.join(60)
+        # then the same four process boundaries as the pipeline's, with stages that do nothing
+        relay_thread, relay_out = run_hop(endpoint, args.seconds, tmp, RELAY_SIZES[1:])
+        relay_thread.join(60)
     finally:
         for s in subs:
             s.undeclare()
@@ -243,6 +286,8 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
     hops = json.loads(hop_out.read_text()) if hop_out.exists() else {}
     res["bare_zenoh_hop"] = summary(hops.get("direct", []))
     res["bare_zenoh_hop_handoff"] = summary(hops.get("handoff", []))
+    relays = json.loads(relay_out.read_text()) if relay_out.exists() else {}
+    res["relay_floor"] = summary(relays.get("direct", []))
     res["in_process_chain"] = in_process_chain(profile, args.seconds, args.hri)
     res["hri"] = args.hri
     return res
@@ -404,6 +449,9 @@ def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--hop-receiver":
         hop_receiver(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5])
         return 0
+    if len(sys.argv) > 1 and sys.argv[1] == "--relay":
+        relay(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), float(sys.argv[6]), sys.argv[7])
+        return 0
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--checkpoint", default="default", help="ECHO checkpoint (default: shipped weights)")
@@ -447,8 +495,10 @@ def main() -> int:
                                          "cpu_count": os.cpu_count(), "load_average_start": load0[0],
                                          "load_average_end": os.getloadavg()[0],
                                          **{k: part.get(k) for k in ("capture_to_command", "in_process_chain",
-                                                                     "bare_zenoh_hop", "bare_zenoh_hop_handoff")},
+                                                                     "bare_zenoh_hop", "bare_zenoh_hop_handoff",
+                                                                     "relay_floor")},
                                          "distribution_ratio": distribution_price(p1) if p1 else None,
+                                         "relay_floor_ratio": distribution_price(p1, "relay_floor") if p1 else None,
                                          "forecast_threads": args.forecast_threads, "hri": args.hri, "scale": p2,
                                          "part1": p1},
                                         indent=2) + "\n")
@@ -456,9 +506,10 @@ def main() -> int:
     return 0
 
 
-def distribution_price(p1: dict) -> dict[str, float | None]:
-    """capture_to_command / in_process_chain per quantile: what running as services costs."""
-    chain, cmd = p1["in_process_chain"], p1["capture_to_command"]
+def distribution_price(p1: dict, of: str = "capture_to_command") -> dict[str, float | None]:
+    """``of`` / in_process_chain per quantile: what running as services costs (``relay_floor``:
+    what the four process boundaries alone cost, in the same units)."""
+    chain, cmd = p1["in_process_chain"], p1.get(of) or summary([])
     return {q: None if cmd[q] is None or not chain[q] else cmd[q] / chain[q] for q in ("p50", "p99")}
 
 
@@ -469,9 +520,9 @@ def print_part1(p1: dict) -> None:
     hop = p1["bare_zenoh_hop"]
     fmt = lambda v: f"{'-':>8}" if v is None else f"{v:8.2f}"  # noqa: E731
     ratio = lambda a, b: None if a is None or not b else a / b  # noqa: E731
-    for k in ("bare_zenoh_hop", "bare_zenoh_hop_handoff", "in_process_chain", "capture_to_skeleton", "capture_to_forecast", "capture_to_target",
-              "capture_to_command"):
-        s = p1[k]
+    for k in ("bare_zenoh_hop", "bare_zenoh_hop_handoff", "relay_floor", "in_process_chain", "capture_to_skeleton",
+              "capture_to_forecast", "capture_to_target", "capture_to_command"):
+        s = p1.get(k) or summary([])
         print(f"{k:<22} {fmt(s['p50'])} {fmt(s['p99'])} {fmt(s['max'])} {s['count']:>6} "
               f"{fmt(ratio(s['p50'], hop['p50']))} {fmt(ratio(s['p99'], hop['p99']))}")
     for k in ("forecast_to_target", "target_to_command"):
@@ -481,9 +532,9 @@ def print_part1(p1: dict) -> None:
         print(f"  forecast worker {name:<6} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
     for name, st in p1["in_process_chain"]["stages"].items():
         print(f"  in-process {name:<11} {fmt(st['p50'])} {fmt(st['p99'])} {fmt(st['max'])} {st['count']:>6}")
-    price = distribution_price(p1)
-    print("price of distribution (capture_to_command / in_process_chain): "
-          + ", ".join(f"{q} {'-' if v is None else f'{v:.2f}x'}" for q, v in price.items()))
+    for of, what in (("capture_to_command", "price of distribution"), ("relay_floor", "four process boundaries doing nothing")):
+        print(f"{what} ({of} / in_process_chain): "
+              + ", ".join(f"{q} {'-' if v is None else f'{v:.2f}x'}" for q, v in distribution_price(p1, of).items()))
 
 
 if __name__ == "__main__":
