@@ -152,7 +152,7 @@ def relay(endpoint: str, key_in: str, key_out: str, size: int, seconds: float, r
     ``key_out`` as ``size`` bytes (its send stamp kept in front), from zenoh's receiving thread."""
     s = peer(endpoint)
     pub = s.declare_publisher(key_out)
-    sub = s.declare_subscriber(key_in, direct(lambda smp: pub.put(smp.payload.to_bytes().split()[0].ljust(size))))
+    sub = s.declare_subscriber(key_in, direct(lambda smp: pub.put(smp.payload.to_bytes().split(None, 1)[0].ljust(size))))
     Path(ready).write_text("1")
     time.sleep(seconds)
     sub.undeclare()
