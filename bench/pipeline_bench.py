@@ -159,9 +159,10 @@ def relay(endpoint: str, key_in: str, key_out: str, size: int, seconds: float, r
     s.close()
 
 
-def run_hop(endpoint: str, seconds: float, tmp: Path, relays: tuple[int, ...] = ()) -> tuple[threading.Thread, Path]:
-    """A 30 Hz sender to a ``hop_receiver``, through one no-op ``relay`` process per size in
-    ``relays`` (each carrying that many bytes on): the floor of a chain of that many stages."""
+def run_hop(endpoint: str, seconds: float, tmp: Path, sizes: tuple[int, ...] = ()) -> tuple[threading.Thread, Path]:
+    """A 30 Hz sender to a ``hop_receiver``; with ``sizes``, the sender puts ``sizes[0]`` bytes and one
+    no-op ``relay`` process per further size carries that many on: the floor of a chain of stages."""
+    first_size, relays = (sizes[0], sizes[1:]) if sizes else (0, ())
     tag = uuid.uuid4().hex[:8]
     keys = [HOP_KEY.format(f"{tag}_{i}") for i in range(len(relays) + 1)]
     out = tmp / f"hop{len(relays)}.json"
@@ -170,7 +171,6 @@ def run_hop(endpoint: str, seconds: float, tmp: Path, relays: tuple[int, ...] = 
                               cwd=REPO)]
     procs += [subprocess.Popen([sys.executable, __file__, "--relay", endpoint, keys[i], keys[i + 1], str(size),
                                 str(seconds + 2), str(ready[i + 1])], cwd=REPO) for i, size in enumerate(relays)]
-    first_size = RELAY_SIZES[0] if relays else 0
 
     def sender() -> None:
         s = peer(endpoint)
@@ -267,7 +267,7 @@ def part1(args: argparse.Namespace, ckpt: str, rt_ckpt: str, tmp: Path) -> dict:
         hop_thread, hop_out = run_hop(endpoint, args.seconds, tmp)
         hop_thread.join(60)
         # then the same four process boundaries as the pipeline's, with stages that do nothing
-        relay_thread, relay_out = run_hop(endpoint, args.seconds, tmp, RELAY_SIZES[1:])
+        relay_thread, relay_out = run_hop(endpoint, args.seconds, tmp, RELAY_SIZES)
         relay_thread.join(60)
     finally:
         for s in subs:

@@ -23,8 +23,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from services.profile import ForecastConfig, Profile, Scene
 from protocol.timecheck import DEFAULT_MAX_FUTURE_MS, describe, stamp_problem
+from services.profile import ForecastConfig, Profile, Scene
 
 log = logging.getLogger("echo.forecast")
 MAX_WARNED = 256  # distinct (scene, person, reason, source) warnings logged; later ones only counted

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from services.profile import Profile, RetargetConfig, RobotSection
 from protocol.timecheck import describe, stamp_problem
+from services.profile import Profile, RetargetConfig, RobotSection
 
 log = logging.getLogger("echo.retarget")
 STALE_MS = 1000.0  # a forecast of input older than this is no plan for the robot now
